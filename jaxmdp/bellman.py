@@ -11,6 +11,7 @@ Reference: Puterman, "Markov Decision Processes" (1994), ch. 6; Sutton & Barto (
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -57,6 +58,21 @@ def masked_argmax(mdp: MDP, q: jax.Array) -> jax.Array:
 def optimality_backup(mdp: MDP, values: jax.Array) -> jax.Array:
     """(T V)(s) = max over available a of Q(s, a). [S] -> [S]."""
     return masked_max(mdp, q_values(mdp, values))
+
+
+def optimality_operator(mdp: MDP) -> Callable[[jax.Array], jax.Array]:
+    """``backup(values [S]) -> [S]``, the optimality backup of ``mdp`` for a solver's loop:
+    build it once, outside the loop, and call it in every sweep.
+
+    A layout may provide ``optimality_operator(reward, discount, terminal, action_mask)``,
+    which prepares loop-invariant arrays once (the grid layout's [A, R, C] rewards); the
+    others get :func:`optimality_backup`. Either way the result equals
+    ``optimality_backup(mdp, values)`` within float rounding.
+    """
+    specialised = getattr(mdp.transition, "optimality_operator", None)
+    if specialised is None:
+        return functools.partial(optimality_backup, mdp)
+    return specialised(mdp.reward, mdp.discount, mdp.terminal, mdp.action_mask)
 
 
 def policy_probabilities(policy: jax.Array, num_actions: int) -> jax.Array:

@@ -20,7 +20,8 @@ the same operations as :class:`jaxmdp.DenseTransition` and :class:`jaxmdp.Sparse
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -152,6 +153,35 @@ class GridTransition:
                 mixed = jnp.where(self.absorbing, grid, mixed)
             result.append(mixed)
         return result
+
+    def optimality_operator(
+        self, reward: jax.Array, discount: jax.Array, terminal: jax.Array, action_mask: jax.Array
+    ) -> Callable[[jax.Array], jax.Array]:
+        """The optimality backup V -> max over available a of R(s, a) + gamma E[V(s') | s, a]
+        (0 on terminal states) of an MDP on this layout, as :func:`jaxmdp.bellman.
+        optimality_backup` computes it, but action-major: every [S, A] input is turned into
+        [A, R, C] grids once, here, so a solver's loop calls the returned function and each
+        sweep is one elementwise pass over the grid, with no [S, A] q-values, no transpose
+        and no separate mask (an unavailable action's reward is -inf, so its q-value is).
+
+        Args:
+          reward: [S, A]; discount: []; terminal: [S] bool; action_mask: [S, A] bool.
+
+        Returns:
+          ``backup(values [S]) -> [S]``; equal to the generic backup within float rounding
+          (the same operations per element; XLA may fuse them differently).
+        """
+        reward_grid = self.to_grid(jnp.moveaxis(jnp.where(action_mask, reward, -jnp.inf), -1, 0))
+        terminal_grid = self.to_grid(terminal, fill=True)
+
+        def backup(values: jax.Array) -> jax.Array:
+            grid = self.to_grid(jnp.where(terminal, 0.0, values))
+            expected = self._expect_by_action(grid)
+            q = [reward_grid[a] + discount * expected[a] for a in range(self.num_actions)]
+            best = functools.reduce(jnp.maximum, q)
+            return self.to_states(jnp.where(terminal_grid, 0.0, best))
+
+        return backup
 
     # -- the layout operations -------------------------------------------------------------
     @jax.jit

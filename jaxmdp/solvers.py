@@ -260,8 +260,10 @@ def _value_iteration(
     progress_every=None,
     check_every=1,
 ):
+    backup = bellman.optimality_operator(mdp)
+
     def sweep(values):
-        new = bellman.optimality_backup(mdp, values)
+        new = backup(values)
         return new, _Progress.of(mdp, new, values)
 
     start = (initial_values, _Progress.start(mdp.reward.dtype))

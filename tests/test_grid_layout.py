@@ -111,6 +111,53 @@ def test_general_moves_operations_equal_the_dense_matrix(x64):
     layout.validate()
 
 
+def test_optimality_operator_equals_the_generic_backup(x64):
+    """The grid layout's action-major backup (bellman.optimality_operator, what
+    value_iteration sweeps with) equals bellman.optimality_backup on walls, general moves,
+    an absorbing cell, terminal states and an action mask (float64, 1e-12), also under vmap
+    over a batch of rewards, and value_iteration through it equals the dense layout's."""
+    wall = np.zeros((5, 6), bool)
+    wall[1, 2] = wall[3, 3] = True
+    absorbing = np.zeros_like(wall)
+    absorbing[4, 0] = True
+    moves = ((0, 0), (-1, 1), (2, 0), (1, -2), (0, -1))
+    move_prob = np.array(
+        [[0.1, 0.4, 0.2, 0.3, 0.0], [0.25, 0.0, 0.25, 0.25, 0.25], [0, 0, 0, 0, 1]]
+    )
+    num_states = int((~wall).sum())
+    rng = np.random.default_rng(3)
+    mask = rng.uniform(size=(num_states, 3)) < 0.6
+    mask[:, 2] = True  # every state keeps an action
+    terminal = np.arange(num_states) % 7 == 3
+    mdp = jaxmdp.MDP.from_grid(
+        wall,
+        move_prob,
+        rng.normal(size=(num_states, 3)),
+        0.9,
+        moves=moves,
+        absorbing=absorbing,
+        terminal=terminal,
+        action_mask=mask,
+    )
+    values = jnp.asarray(rng.normal(size=num_states))
+
+    def both(mdp, values):
+        operator = jaxmdp.bellman.optimality_operator(mdp)
+        return operator(values), jaxmdp.bellman.optimality_backup(mdp, values)
+
+    ours, generic = jax.jit(both)(mdp, values)
+    np.testing.assert_allclose(ours, generic, rtol=0, atol=1e-12)
+    assert np.all(np.asarray(ours)[terminal] == 0)
+    rewards = jnp.asarray(rng.normal(size=(4, num_states, 3)))
+    batch = jax.vmap(lambda reward: mdp.replace(reward=reward))(rewards)
+    ours, generic = jax.jit(jax.vmap(both, (0, None)))(batch, values)
+    np.testing.assert_allclose(ours, generic, rtol=0, atol=1e-12)
+    dense = mdp.replace(transition=jaxmdp.DenseTransition(mdp.transition.to_dense()))
+    solution, expected = (jaxmdp.value_iteration(m, tol=1e-10) for m in (mdp, dense))
+    np.testing.assert_allclose(solution.values, expected.values, atol=1e-9)
+    np.testing.assert_array_equal(solution.policy, expected.policy)
+
+
 def test_sampling_frequencies_match_the_transition(x64):
     """sample_all and sample draw s' with the probabilities of to_dense (20000 draws per
     pair; the binomial standard error is at most 0.0036, the tolerance 0.02)."""

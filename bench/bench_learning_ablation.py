@@ -1,0 +1,220 @@
+"""Where td.q_learning's time goes against the plain loop (issue 15): one change at a time.
+
+Q-learning on ``GridWorld-Open-10`` (learning rate 0.1, epsilon 0.1), 1000 steps, 65536
+agents on a GPU (1024 on CPU), scan unroll 1 and 8. Each row is a vmapped loop, timed in the
+same process (compile apart), with its agent-steps per second and its count of device
+kernels per step (``fusion`` computations in the compiled HLO's loop body, a proxy for
+launches):
+
+- ``plain``: bench_learning.plain_learner, the ten lines a user would write (keys split
+  once per step from a pre-split [T] array, epsilon-greedy by ``randint`` and ``uniform``).
+- ``plain + scatter hints``: the same with the library's ``.at[].add`` hints.
+- ``library stream, plain loop``: a plain scan that reproduces td.q_learning's randomness
+  (step t draws ``fold_in(run_key, t)``, then ``split`` into env and noise keys, ``A + 2``
+  uniforms that both the target and the next action use) and its update; its Q tables are
+  checked bitwise against td.q_learning's.
+- ``library stream, keys drawn per block``: the same with the block's ``fold_in`` keys
+  computed before the scan (the same bits).
+- ``td.q_learning (metrics=none)`` and ``(metrics=full)``.
+
+Usage: python bench/bench_learning_ablation.py [--quick] [--agents N] [--steps T]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_learning import EPSILON, LEARNING_RATE, library_learner, plain_learner  # noqa: E402
+from common import markdown_table, time_compiled, write_result  # noqa: E402
+
+from jaxmdp import envs, exploration  # noqa: E402
+
+GPU = jax.devices()[0].platform == "gpu"
+SCATTER = dict(indices_are_sorted=True, unique_indices=True, mode="promise_in_bounds")
+
+
+def plain_with_hints(env, num_steps: int, unroll: int):
+    """plain_learner's Q-learning with the library's scatter hints."""
+    params = env.default_params
+    num_states = env.observation_space(params).n
+    num_actions = env.action_space(params).n
+    discount = env.to_mdp(params).discount
+
+    def epsilon_greedy(q_row, key_explore, key_action):
+        random_action = jax.random.randint(key_action, (), 0, num_actions)
+        explore = jax.random.uniform(key_explore) < EPSILON
+        return jnp.where(explore, random_action, jnp.argmax(q_row))
+
+    def agent(key):
+        key_reset, key_explore, key_action, key_run = jax.random.split(key, 4)
+        obs, env_state = env.reset(key_reset, params)
+        q = jnp.zeros((num_states, num_actions))
+        action = epsilon_greedy(q[obs], key_explore, key_action)
+
+        def step(carry, key):
+            q, obs, action, env_state = carry
+            next_explore, next_action, key_env = jax.random.split(key, 3)
+            next_obs, env_state, reward, terminated, _, info = env.step(
+                key_env, env_state, action, params
+            )
+            reached = info["final_observation"]
+            target = reward + jnp.where(terminated, 0.0, discount) * jnp.max(q[reached])
+            q = q.at[obs, action].add(LEARNING_RATE * (target - q[obs, action]), **SCATTER)
+            following = epsilon_greedy(q[next_obs], next_explore, next_action)
+            return (q, next_obs, following, env_state), None
+
+        (q, *_), _ = jax.lax.scan(
+            step,
+            (q, obs, action, env_state),
+            jax.random.split(key_run, num_steps),
+            unroll=unroll,
+        )
+        return q
+
+    return jax.vmap(agent)
+
+
+def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool):
+    """td.q_learning's randomness and update (metrics="none") as a plain scan."""
+    params = env.default_params
+    num_states = env.observation_space(params).n
+    num_actions = env.action_space(params).n
+    discount = jnp.asarray(env.to_mdp(params).discount)
+    dtype = jnp.zeros(()).dtype
+    epsilon = jnp.asarray(EPSILON)
+
+    def act(q_row, noise):
+        return exploration.epsilon_greedy_action(q_row, epsilon, noise)
+
+    def agent(key):
+        key_init, key_run = jax.random.split(key)
+        key_reset, key_agent = jax.random.split(key_init)
+        obs, env_state = env.reset(key_reset, params)
+        obs = jnp.asarray(obs, jnp.int32)
+        q = jnp.zeros((num_states, num_actions), dtype)
+        action = act(q[obs], exploration.noise(key_agent, num_actions, dtype))
+
+        def step(carry, step_key):
+            q, obs, action, env_state = carry
+            key_env, key_noise = jax.random.split(step_key)
+            noise = exploration.noise(key_noise, num_actions, dtype)
+            next_obs, env_state, reward, terminated, _, info = env.step(
+                key_env, env_state, action, params
+            )
+            reached = jnp.asarray(info["final_observation"], jnp.int32)
+            discount_t = jnp.where(terminated, 0.0, discount).astype(dtype)
+            td_error = (
+                jnp.asarray(reward, dtype) + discount_t * jnp.max(q[reached]) - q[obs, action]
+            )
+            q = q.at[obs, action].add(jnp.asarray(LEARNING_RATE, dtype) * td_error, **SCATTER)
+            next_obs = jnp.asarray(next_obs, jnp.int32)
+            return (q, next_obs, act(q[next_obs], noise), env_state), None
+
+        times = jnp.arange(num_steps, dtype=jnp.int32)
+        if keys_per_block:
+            xs = jax.vmap(jax.random.fold_in, (None, 0))(key_run, times)
+            body = step
+        else:
+            xs = times
+
+            def body(carry, t):
+                return step(carry, jax.random.fold_in(key_run, t))
+
+        (q, *_), _ = jax.lax.scan(body, (q, obs, action, env_state), xs, unroll=unroll)
+        return q
+
+    return jax.vmap(agent)
+
+
+def kernels_per_step(fn, keys, unroll: int) -> int | None:
+    """Fusion computations called in the compiled while-loop body, divided by the unroll."""
+    text = jax.jit(fn).lower(keys).compile().as_text()
+    bodies = re.findall(r"body=(%?[\w.\-]+)", text)
+    if not bodies:
+        return None
+    counts = []
+    for body in set(bodies):
+        name = body.lstrip("%")
+        match = re.search(rf"^%?{re.escape(name)} .*?\n}}", text, re.S | re.M)
+        if match:
+            counts.append(len(re.findall(r"\bfusion\(|kind=k\w+", match.group(0))))
+    return max(counts) // unroll if counts else None
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--agents", type=int, default=65536 if GPU else 1024)
+    parser.add_argument("--steps", type=int, default=1000)
+    args = parser.parse_args()
+    num_agents = 256 if args.quick else args.agents
+    num_steps = 200 if args.quick else args.steps
+    env = envs.make("GridWorld-Open-10")
+    keys = jax.random.split(jax.random.key(0), num_agents)
+    rows = []
+    for unroll in (1, 8):
+        cases = [
+            ("plain", plain_learner("q_learning", env, num_steps, unroll)),
+            ("plain + scatter hints", plain_with_hints(env, num_steps, unroll)),
+            ("library stream, plain loop", library_stream(env, num_steps, unroll, False)),
+            ("library stream, keys drawn per block", library_stream(env, num_steps, unroll, True)),
+            (
+                "td.q_learning (metrics=none)",
+                library_learner("q_learning", env, num_steps, unroll, "none"),
+            ),
+            (
+                "td.q_learning (metrics=full)",
+                library_learner("q_learning", env, num_steps, unroll, "full"),
+            ),
+        ]
+        library_q = np.asarray(jax.jit(cases[4][1])(keys))
+        plain_rate = None
+        for method, fn in cases:
+            timing = time_compiled(fn, keys, repeats=5)
+            rate = num_agents * num_steps / timing["seconds"]
+            plain_rate = plain_rate or rate
+            out = jax.jit(fn)(keys)
+            q = np.asarray(out[0] if isinstance(out, tuple) else out)
+            rows.append(
+                {
+                    "method": method,
+                    "unroll": unroll,
+                    "agents": num_agents,
+                    "steps": num_steps,
+                    "agent_steps_per_s": rate,
+                    "x_plain": rate / plain_rate,
+                    "kernels_per_step": kernels_per_step(fn, keys, unroll),
+                    "q_equals_td_q_learning": bool(np.array_equal(q, library_q)),
+                    **timing,
+                }
+            )
+            print(rows[-1], flush=True)
+    table = markdown_table(
+        ["method", "unroll", "agents", "agent-steps/s", "x plain", "kernels/step", "Q = td's"],
+        [
+            [
+                r["method"],
+                r["unroll"],
+                r["agents"],
+                f"{r['agent_steps_per_s']:.3g}",
+                f"{r['x_plain']:.3g}",
+                r["kernels_per_step"],
+                r["q_equals_td_q_learning"],
+            ]
+            for r in rows
+        ],
+    )
+    print(table)
+    write_result("learning_ablation" + ("-quick" if args.quick else ""), rows, table)
+
+
+if __name__ == "__main__":
+    main()

@@ -5,7 +5,9 @@ per pair drawn uniformly, exponential weights normalised to probabilities, stand
 rewards, discount 0.9, tolerance 1e-3. Sizes S = 10^4, 10^5, 10^6 (``--quick``: 10^4 and
 10^5); on a GPU also 10^7 (10^9 nonzeros).
 
-Each (library, size) runs in its own subprocess, so its peak RSS (VmHWM) is its own; every
+Each (library, size) runs in its own subprocess, so its peak RSS (VmHWM) is its own (for
+jaxmdp also the peak of each solve alone: VmHWM reset after the MDP is built, so the input
+arrays and their device copy do not count, the runtime, the layout and the solve do); every
 subprocess draws the same MDP from the same seeds (in chunks of 10^5 states, float32/int32
 straight away, so drawing adds no float64 copy). Rows:
 
@@ -33,6 +35,7 @@ Usage: python bench/bench_scale.py [--quick] [--sizes 10000 100000] [--libraries
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import resource
@@ -73,6 +76,17 @@ def peak_rss_bytes() -> int:
             if line.startswith("VmHWM:"):
                 return int(line.split()[1]) * 1024
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def reset_peak_rss() -> bool:
+    """Resets VmHWM to the current RSS (Linux >= 4.0: ``5`` into /proc/self/clear_refs), so
+    the next :func:`peak_rss_bytes` is the peak of what follows; False where unsupported."""
+    try:
+        with open("/proc/self/clear_refs", "w") as clear_refs:
+            clear_refs.write("5")
+    except OSError:
+        return False
+    return True
 
 
 def current_rss_bytes() -> int:
@@ -136,6 +150,7 @@ def worker_jaxmdp(num_states: int, reference: str | None) -> list[dict]:
     build_s = time.perf_counter() - start
     del on_device
     layout = placement.layout_bytes(mdp)
+    process_peak = peak_rss_bytes()  # the input arrays, their device copy, the validation
     solvers = {
         "value_iteration": lambda m: jaxmdp.value_iteration(m, tol=TOL),
         "modified_policy_iteration": lambda m: jaxmdp.modified_policy_iteration(m, tol=TOL),
@@ -148,6 +163,8 @@ def worker_jaxmdp(num_states: int, reference: str | None) -> list[dict]:
     }
     rows = []
     for name, solve in solvers.items():
+        gc.collect()
+        solve_peak_known = reset_peak_rss()
         start = time.perf_counter()
         compiled = jax.jit(solve).lower(mdp).compile()
         compile_s = time.perf_counter() - start
@@ -174,7 +191,8 @@ def worker_jaxmdp(num_states: int, reference: str | None) -> list[dict]:
                 "error": error_to(solution.values, reference),
                 "layout_bytes": layout,
                 "baseline_rss_bytes": baseline,
-                "peak_rss_bytes": peak_rss_bytes(),
+                "peak_rss_bytes": max(process_peak, peak_rss_bytes()),
+                "solve_peak_rss_bytes": peak_rss_bytes() if solve_peak_known else None,
                 "device_peak_bytes": (stats or {}).get("peak_bytes_in_use"),
             }
         )
@@ -407,7 +425,7 @@ def markdown(rows: list[dict]) -> str:
     for row in rows:
         if "seconds" not in row:
             status = row.get("skipped") or row.get("failed", "")[:80]
-            table.append([row["states"], row["library"], "-", "-", "-", "-", "-", status])
+            table.append([row["states"], row["library"], "-", "-", "-", "-", "-", status, "-"])
             continue
         error = row.get("error")
         table.append(
@@ -420,6 +438,9 @@ def markdown(rows: list[dict]) -> str:
                 "-" if error is None else f"{error:.2e}",
                 "-" if "peak_rss_bytes" not in row else f"{row['peak_rss_bytes'] / 2**20:.0f}",
                 "-" if "layout_bytes" not in row else f"{row['layout_bytes'] / 2**20:.0f}",
+                "-"
+                if row.get("solve_peak_rss_bytes") is None
+                else f"{row['solve_peak_rss_bytes'] / 2**20:.0f}",
             ]
         )
     header = [
@@ -431,6 +452,7 @@ def markdown(rows: list[dict]) -> str:
         "‖V − V*‖∞",
         "peak RSS MiB",
         "layout MiB",
+        "solve peak RSS MiB",
     ]
     return markdown_table(header, table)
 

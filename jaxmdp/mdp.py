@@ -68,6 +68,36 @@ def _check_probabilities(
 ) -> None:
     """prob [..., K]: non-negative, finite, and each row over the last axis sums to 1
     (within ``tolerance``)."""
+    # Valid input (the common case) costs two reductions and no [..., K] temporaries: NaN
+    # propagates through min and max, and +-inf lands outside [0, 1].
+    if not (prob.size and prob.min() >= 0 and prob.max() <= 1):
+        _check_entries(name, prob)
+    sums = _row_sums(prob)
+    bad = _first(np.abs(sums - 1.0) > tolerance)
+    if bad is not None:
+        raise InvalidMDPError(
+            f"{name}[{_index(bad, sums.shape)}, :] sums to {sums.flat[bad]:.6g}, "
+            f"expected 1 (tolerance {tolerance:g})"
+        )
+
+
+# Rows of at most this many entries are summed by one matrix-vector product with ones (BLAS:
+# 4x numpy's sum over a short last axis at 10^8 entries); its rounding, <= K eps (float32:
+# 3.8e-6 at K = 32), stays below PROBABILITY_TOLERANCE. Longer rows use numpy's pairwise sum.
+ROW_SUM_GEMV_MAX = 32
+
+
+def _row_sums(prob: np.ndarray) -> np.ndarray:
+    """prob [..., K] float -> [...] sums over the last axis, in prob's dtype."""
+    num_entries = prob.shape[-1]
+    if num_entries > ROW_SUM_GEMV_MAX or prob.dtype.itemsize < 4:
+        return prob.sum(axis=-1)
+    rows = prob.reshape(int(np.prod(prob.shape[:-1])), num_entries)
+    return (rows @ np.ones(num_entries, prob.dtype)).reshape(prob.shape[:-1])
+
+
+def _check_entries(name: str, prob: np.ndarray) -> None:
+    """The first non-finite, then the first negative entry of ``prob``, if any."""
     bad = _first(~np.isfinite(prob))
     if bad is not None:
         raise InvalidMDPError(
@@ -79,13 +109,6 @@ def _check_probabilities(
         raise InvalidMDPError(
             f"{name}[{_index(bad, prob.shape)}] is {float(prob.flat[bad]):.6g}, "
             "expected a probability >= 0"
-        )
-    sums = prob.sum(axis=-1)
-    bad = _first(np.abs(sums - 1.0) > tolerance)
-    if bad is not None:
-        raise InvalidMDPError(
-            f"{name}[{_index(bad, sums.shape)}, :] sums to {sums.flat[bad]:.6g}, "
-            f"expected 1 (tolerance {tolerance:g})"
         )
 
 
@@ -311,7 +334,8 @@ class SparseTransition:
         if not np.issubdtype(next_state.dtype, np.integer):
             raise InvalidMDPError(f"next_state has dtype {next_state.dtype}, expected integers")
         num_states = prob.shape[0]
-        bad = _first((next_state < 0) | (next_state >= num_states))
+        in_range = next_state.size and next_state.min() >= 0 and next_state.max() < num_states
+        bad = None if in_range else _first((next_state < 0) | (next_state >= num_states))
         if bad is not None:
             raise InvalidMDPError(
                 f"next_state[{_index(bad, next_state.shape)}] is {next_state.flat[bad]}, "
@@ -321,7 +345,8 @@ class SparseTransition:
         tolerance = PROBABILITY_TOLERANCE
         if stored.itemsize < 4:  # reduced-precision storage: rows sum to 1 within rounding
             tolerance = max(tolerance, prob.shape[-1] * float(jnp.finfo(stored).eps))
-        _check_probabilities("prob", prob.astype(np.float64), tolerance)
+            prob = prob.astype(np.float32)  # numpy reduces bfloat16 / float16 via float32
+        _check_probabilities("prob", prob, tolerance)
 
 
 def probability_unit_roundoff(dtype: Any) -> float:

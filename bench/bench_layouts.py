@@ -4,7 +4,10 @@ the anchor), and mdpax's De Moor perishable-inventory problem solved by mdpax's
 ValueIteration, by jaxmdp on the structured layout and by jaxmdp on the sparse layout.
 
 Grid rows: open GridWorld-Open-{n} grids (float32), seconds per sweep of ``num_iterations``
-sweeps plus the final greedy extraction, same start values; both results are compared.
+sweeps plus the final greedy extraction, same start values; both results are compared. A
+third row times the sweeps value_iteration made before the grid layout had its own
+optimality operator (bellman.optimality_backup on [S, A], no greedy extraction: a lower
+bound on the old path's time).
 mdpax rows (float64): seconds per sweep (steady state, compile apart) and seconds to
 convergence (mdpax ``max_diff`` stopping with epsilon = tol, so its V_k is within tol of V*;
 jaxmdp's span rule with the MacQueen midpoint, within tol of V*: the iteration counts differ),
@@ -117,13 +120,25 @@ def bench_grid(sizes, sweeps: int) -> list[dict]:
             solution = jaxmdp.value_iteration(mdp, num_iterations=sweeps, initial_values=start)
             return solution.values, solution.policy, solution.residual
 
+        def generic(mdp, start):
+            """The sweeps value_iteration made before the layout's own operator (e6829cc)."""
+
+            def sweep(_, carry):
+                values, _ = carry
+                new = jaxmdp.bellman.optimality_backup(mdp, values)
+                return new, jnp.max(jnp.abs(new - values))
+
+            return jax.lax.fori_loop(0, sweeps, sweep, (start, jnp.asarray(jnp.inf)))
+
         flat_start = jnp.zeros(env.num_states, jnp.float32)
         new_timing = time_compiled(new, mdp, flat_start, repeats=5)
+        generic_timing = time_compiled(generic, mdp, flat_start, repeats=5)
         new_values = np.asarray(env.grid_values(new(mdp, flat_start)[0]))
         difference = float(np.nanmax(np.abs(new_values - old_values)))
         for operator, timing in (
             ("old grid operator (envs.gridworld @ dcbab48)", old_timing),
             ("jaxmdp.value_iteration, grid layout", new_timing),
+            ("generic bellman.optimality_backup sweeps, grid layout", generic_timing),
         ):
             rows.append(
                 {

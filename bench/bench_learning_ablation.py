@@ -15,6 +15,7 @@ launches):
   checked bitwise against td.q_learning's.
 - ``library stream, keys drawn per block``: the same with the block's ``fold_in`` keys
   computed before the scan (the same bits).
+- ``library stream, flat [S * A] table``: the same with the table flattened.
 - ``td.q_learning (metrics=none)`` and ``(metrics=full)``.
 
 Usage: python bench/bench_learning_ablation.py [--quick] [--agents N] [--steps T]
@@ -82,8 +83,9 @@ def plain_with_hints(env, num_steps: int, unroll: int):
     return jax.vmap(agent)
 
 
-def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool):
-    """td.q_learning's randomness and update (metrics="none") as a plain scan."""
+def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool, flat: bool = False):
+    """td.q_learning's randomness and update (metrics="none") as a plain scan; ``flat``
+    keeps the table as [S * A] (rows read with dynamic_slice, the update at s A + a)."""
     params = env.default_params
     num_states = env.observation_space(params).n
     num_actions = env.action_space(params).n
@@ -99,8 +101,19 @@ def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool):
         key_reset, key_agent = jax.random.split(key_init)
         obs, env_state = env.reset(key_reset, params)
         obs = jnp.asarray(obs, jnp.int32)
-        q = jnp.zeros((num_states, num_actions), dtype)
-        action = act(q[obs], exploration.noise(key_agent, num_actions, dtype))
+        q = jnp.zeros((num_states * num_actions,) if flat else (num_states, num_actions), dtype)
+
+        def row(q, state):
+            if flat:
+                return jax.lax.dynamic_slice(q, (state * num_actions,), (num_actions,))
+            return q[state]
+
+        def added(q, state, action, value):
+            if flat:
+                return q.at[state * num_actions + action].add(value, **SCATTER)
+            return q.at[state, action].add(value, **SCATTER)
+
+        action = act(row(q, obs), exploration.noise(key_agent, num_actions, dtype))
 
         def step(carry, step_key):
             q, obs, action, env_state = carry
@@ -111,12 +124,11 @@ def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool):
             )
             reached = jnp.asarray(info["final_observation"], jnp.int32)
             discount_t = jnp.where(terminated, 0.0, discount).astype(dtype)
-            td_error = (
-                jnp.asarray(reward, dtype) + discount_t * jnp.max(q[reached]) - q[obs, action]
-            )
-            q = q.at[obs, action].add(jnp.asarray(LEARNING_RATE, dtype) * td_error, **SCATTER)
+            here = row(q, obs)[action]
+            td_error = jnp.asarray(reward, dtype) + discount_t * jnp.max(row(q, reached)) - here
+            q = added(q, obs, action, jnp.asarray(LEARNING_RATE, dtype) * td_error)
             next_obs = jnp.asarray(next_obs, jnp.int32)
-            return (q, next_obs, act(q[next_obs], noise), env_state), None
+            return (q, next_obs, act(row(q, next_obs), noise), env_state), None
 
         times = jnp.arange(num_steps, dtype=jnp.int32)
         if keys_per_block:
@@ -129,7 +141,7 @@ def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool):
                 return step(carry, jax.random.fold_in(key_run, t))
 
         (q, *_), _ = jax.lax.scan(body, (q, obs, action, env_state), xs, unroll=unroll)
-        return q
+        return q.reshape(num_states, num_actions)
 
     return jax.vmap(agent)
 
@@ -167,6 +179,10 @@ def main() -> None:
             ("library stream, plain loop", library_stream(env, num_steps, unroll, False)),
             ("library stream, keys drawn per block", library_stream(env, num_steps, unroll, True)),
             (
+                "library stream, flat [S * A] table",
+                library_stream(env, num_steps, unroll, False, flat=True),
+            ),
+            (
                 "td.q_learning (metrics=none)",
                 library_learner("q_learning", env, num_steps, unroll, "none"),
             ),
@@ -175,7 +191,7 @@ def main() -> None:
                 library_learner("q_learning", env, num_steps, unroll, "full"),
             ),
         ]
-        library_q = np.asarray(jax.jit(cases[4][1])(keys))
+        library_q = np.asarray(jax.jit(cases[5][1])(keys))
         plain_rate = None
         for method, fn in cases:
             timing = time_compiled(fn, keys, repeats=5)

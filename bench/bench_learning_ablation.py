@@ -161,6 +161,28 @@ def kernels_per_step(fn, keys, unroll: int) -> int | None:
     return max(counts) // unroll if counts else None
 
 
+def write_rows(rows: list[dict], quick: bool) -> None:
+    """Writes the JSON and prints the table (after each unroll, so a run cut short keeps
+    what it measured)."""
+    table = markdown_table(
+        ["method", "unroll", "agents", "agent-steps/s", "x plain", "kernels/step", "Q = td's"],
+        [
+            [
+                r["method"],
+                r["unroll"],
+                r["agents"],
+                f"{r['agent_steps_per_s']:.3g}",
+                f"{r['x_plain']:.3g}",
+                r["kernels_per_step"],
+                r["q_equals_td_q_learning"],
+            ]
+            for r in rows
+        ],
+    )
+    print(table)
+    write_result("learning_ablation" + ("-quick" if quick else ""), rows, table)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
@@ -213,23 +235,7 @@ def main() -> None:
                 }
             )
             print(rows[-1], flush=True)
-    table = markdown_table(
-        ["method", "unroll", "agents", "agent-steps/s", "x plain", "kernels/step", "Q = td's"],
-        [
-            [
-                r["method"],
-                r["unroll"],
-                r["agents"],
-                f"{r['agent_steps_per_s']:.3g}",
-                f"{r['x_plain']:.3g}",
-                r["kernels_per_step"],
-                r["q_equals_td_q_learning"],
-            ]
-            for r in rows
-        ],
-    )
-    print(table)
-    write_result("learning_ablation" + ("-quick" if args.quick else ""), rows, table)
+        write_rows(rows, args.quick)
 
 
 if __name__ == "__main__":

@@ -916,9 +916,9 @@ def train_runs(
 ) -> LinearGaussianTrainResult:
     """R runs of :func:`train` from the same w_0 as ONE compiled, vmapped program: run r uses
     ``methods[r]`` (names of LG_METHODS) and ``learning_rates[r]`` (``optax.sgd``). Every leaf
-    of the result has a leading [R] axis. Under vmap every iteration evaluates all four
-    directions (``lax.switch`` becomes a select), so batch runs of one method where that
-    matters."""
+    of the result has a leading [R] axis. With several methods every iteration evaluates all
+    four directions (under vmap ``lax.switch`` becomes a select); when every run uses the same
+    method (``methods`` a name, or R equal names) only that direction is compiled and run."""
     names = [methods] * len(learning_rates) if isinstance(methods, str) else list(methods)
     if len(names) != len(learning_rates):
         raise ValueError(f"{len(names)} methods for {len(learning_rates)} learning rates")
@@ -929,6 +929,7 @@ def train_runs(
     validate(system, reward, params, horizon)
     for method in set(names) & {"newton", "em"}:
         check_positive_weighting(system, reward, params, horizon, inference, method)
+    one_method = names[0] if len(set(names)) == 1 else None
     indices = jnp.asarray([LG_METHODS.index(method) for method in names], jnp.int32)
     dtype = params.gain.dtype
     return _train_runs_jit(
@@ -942,10 +943,14 @@ def train_runs(
         horizon=horizon,
         inference=inference,
         learn_std=learn_std,
+        one_method=one_method,
     )
 
 
-@functools.partial(jax.jit, static_argnames=("num_iterations", "horizon", "inference", "learn_std"))
+@functools.partial(
+    jax.jit,
+    static_argnames=("num_iterations", "horizon", "inference", "learn_std", "one_method"),
+)
 def _train_runs_jit(
     system,
     reward,
@@ -958,15 +963,16 @@ def _train_runs_jit(
     horizon,
     inference,
     learn_std,
+    one_method,
 ):
     def one(rate, index):
-        return _train_jit(
+        return _train_scan(
             system,
             reward,
             params,
             rate,
             damping,
-            index,
+            index if one_method is None else one_method,
             num_iterations=num_iterations,
             horizon=horizon,
             inference=inference,
@@ -977,11 +983,7 @@ def _train_runs_jit(
     return jax.vmap(one)(learning_rates, indices)
 
 
-@functools.partial(
-    jax.jit,
-    static_argnames=("num_iterations", "horizon", "inference", "optimizer", "learn_std"),
-)
-def _train_jit(
+def _train_scan(
     system,
     reward,
     params,
@@ -1016,6 +1018,12 @@ def _train_jit(
         lambda seq, leaf: jnp.concatenate([seq, leaf[None]]), trajectory, final
     )
     return LinearGaussianTrainResult(final, jnp.concatenate([returns, last[None]]), trajectory)
+
+
+_train_jit = jax.jit(
+    _train_scan,
+    static_argnames=("num_iterations", "horizon", "inference", "optimizer", "learn_std"),
+)
 
 
 def lqr_gain(system: LinearGaussianSystem, reward: QuadraticReward) -> np.ndarray:

@@ -152,6 +152,42 @@ def test_em_reaches_the_discounted_lqr_optimum(x64):
     assert np.all(np.diff(np.asarray(em.returns)) > -1e-9)  # EM never decreases U
 
 
+def test_train_runs_equals_one_train_per_run(x64):
+    """train_runs (one vmapped program) gives each run what train gives it alone, with mixed
+    methods (every direction evaluated, lax.switch as a select) and with one method (only that
+    direction compiled)."""
+    system, params, rewards = problem()
+    reward, horizon = rewards["quadratic"], 8
+    for methods, rates in ((["steepest", "em", "natural"], [0.01, 0.5, 0.2]), ("em", [1.0, 0.3])):
+        runs = lg.train_runs(
+            system,
+            reward,
+            params,
+            methods=methods,
+            learning_rates=rates,
+            num_iterations=5,
+            horizon=horizon,
+        )
+        names = [methods] * len(rates) if isinstance(methods, str) else methods
+        for run, (method, rate) in enumerate(zip(names, rates, strict=True)):
+            alone = lg.train(
+                system,
+                reward,
+                params,
+                method=method,
+                learning_rate=rate,
+                num_iterations=5,
+                horizon=horizon,
+            )
+            np.testing.assert_allclose(runs.returns[run], alone.returns, rtol=1e-10)
+            np.testing.assert_allclose(
+                flat(jax.tree_util.tree_map(lambda leaf, run=run: leaf[run], runs.params)),
+                flat(alone.params),
+                rtol=1e-10,
+                atol=1e-12,
+            )
+
+
 def test_newton_equals_em_for_fixed_std_and_natural_solves_the_fisher(x64):
     system, params, rewards = problem()
     reward, horizon = rewards["gaussian"], 10

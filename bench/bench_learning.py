@@ -40,6 +40,8 @@ GPU = jax.devices()[0].platform == "gpu"
 LEARNING_RATE = 0.1
 EPSILON = 0.1
 ALGORITHMS = ("q_learning", "sarsa", "expected_sarsa")
+# The hints td's table updates pass to .at[].add (jaxmdp/td/control.py).
+SCATTER_HINTS = dict(indices_are_sorted=True, unique_indices=True, mode="promise_in_bounds")
 
 
 def library_learner(algorithm: str, env, num_steps: int, unroll: int, metrics: str):
@@ -64,9 +66,11 @@ def library_learner(algorithm: str, env, num_steps: int, unroll: int, metrics: s
     return jax.vmap(agent)
 
 
-def plain_learner(algorithm: str, env, num_steps: int, unroll: int):
+def plain_learner(algorithm: str, env, num_steps: int, unroll: int, scatter_hints: bool = False):
     """The straightforward vmapped loop a user would write: split keys, epsilon-greedy by
-    hand, env.step, the algorithm's target, .at[].add."""
+    hand, env.step, the algorithm's target, .at[].add (``scatter_hints``: with the hints
+    td's updates pass, sorted unique in-bounds indices; bench_learning_ablation.py)."""
+    scatter = SCATTER_HINTS if scatter_hints else {}
     params = env.default_params
     num_states = env.observation_space(params).n
     num_actions = env.action_space(params).n
@@ -105,7 +109,7 @@ def plain_learner(algorithm: str, env, num_steps: int, unroll: int):
             sampled = epsilon_greedy(q[reached], target_explore, target_action)
             value = target_value(q, reached, sampled)
             target = reward + jnp.where(terminated, 0.0, discount) * value
-            q = q.at[obs, action].add(LEARNING_RATE * (target - q[obs, action]))
+            q = q.at[obs, action].add(LEARNING_RATE * (target - q[obs, action]), **scatter)
             following = epsilon_greedy(q[next_obs], next_explore, next_action)
             if algorithm == "sarsa":  # on-policy: take the action bootstrapped from
                 following = jnp.where(terminated | truncated, following, sampled)

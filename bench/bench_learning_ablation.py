@@ -33,54 +33,18 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_learning import EPSILON, LEARNING_RATE, library_learner, plain_learner  # noqa: E402
+from bench_learning import (  # noqa: E402
+    EPSILON,
+    LEARNING_RATE,
+    SCATTER_HINTS,
+    library_learner,
+    plain_learner,
+)
 from common import markdown_table, time_compiled, write_result  # noqa: E402
 
 from jaxmdp import envs, exploration  # noqa: E402
 
 GPU = jax.devices()[0].platform == "gpu"
-SCATTER = dict(indices_are_sorted=True, unique_indices=True, mode="promise_in_bounds")
-
-
-def plain_with_hints(env, num_steps: int, unroll: int):
-    """plain_learner's Q-learning with the library's scatter hints."""
-    params = env.default_params
-    num_states = env.observation_space(params).n
-    num_actions = env.action_space(params).n
-    discount = env.to_mdp(params).discount
-
-    def epsilon_greedy(q_row, key_explore, key_action):
-        random_action = jax.random.randint(key_action, (), 0, num_actions)
-        explore = jax.random.uniform(key_explore) < EPSILON
-        return jnp.where(explore, random_action, jnp.argmax(q_row))
-
-    def agent(key):
-        key_reset, key_explore, key_action, key_run = jax.random.split(key, 4)
-        obs, env_state = env.reset(key_reset, params)
-        q = jnp.zeros((num_states, num_actions))
-        action = epsilon_greedy(q[obs], key_explore, key_action)
-
-        def step(carry, key):
-            q, obs, action, env_state = carry
-            next_explore, next_action, key_env = jax.random.split(key, 3)
-            next_obs, env_state, reward, terminated, _, info = env.step(
-                key_env, env_state, action, params
-            )
-            reached = info["final_observation"]
-            target = reward + jnp.where(terminated, 0.0, discount) * jnp.max(q[reached])
-            q = q.at[obs, action].add(LEARNING_RATE * (target - q[obs, action]), **SCATTER)
-            following = epsilon_greedy(q[next_obs], next_explore, next_action)
-            return (q, next_obs, following, env_state), None
-
-        (q, *_), _ = jax.lax.scan(
-            step,
-            (q, obs, action, env_state),
-            jax.random.split(key_run, num_steps),
-            unroll=unroll,
-        )
-        return q
-
-    return jax.vmap(agent)
 
 
 def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool, flat: bool = False):
@@ -110,8 +74,8 @@ def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool, flat:
 
         def added(q, state, action, value):
             if flat:
-                return q.at[state * num_actions + action].add(value, **SCATTER)
-            return q.at[state, action].add(value, **SCATTER)
+                return q.at[state * num_actions + action].add(value, **SCATTER_HINTS)
+            return q.at[state, action].add(value, **SCATTER_HINTS)
 
         action = act(row(q, obs), exploration.noise(key_agent, num_actions, dtype))
 
@@ -197,7 +161,7 @@ def main() -> None:
     for unroll in (1, 8):
         cases = [
             ("plain", plain_learner("q_learning", env, num_steps, unroll)),
-            ("plain + scatter hints", plain_with_hints(env, num_steps, unroll)),
+            ("plain + scatter hints", plain_learner("q_learning", env, num_steps, unroll, True)),
             ("library stream, plain loop", library_stream(env, num_steps, unroll, False)),
             ("library stream, keys drawn per block", library_stream(env, num_steps, unroll, True)),
             (

@@ -18,7 +18,7 @@ launches):
 - ``library stream, flat [S * A] table``: the same with the table flattened.
 - ``td.q_learning (metrics=none)`` and ``(metrics=full)``.
 
-Usage: python bench/bench_learning_ablation.py [--quick] [--agents N] [--steps T]
+Usage: python bench/bench_learning_ablation.py [--quick] [--agents N] [--steps T] [--unrolls U ...]
 """
 
 from __future__ import annotations
@@ -152,13 +152,14 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--agents", type=int, default=65536 if GPU else 1024)
     parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--unrolls", type=int, nargs="*", default=[1, 8])
     args = parser.parse_args()
     num_agents = 256 if args.quick else args.agents
     num_steps = 200 if args.quick else args.steps
     env = envs.make("GridWorld-Open-10")
     keys = jax.random.split(jax.random.key(0), num_agents)
     rows = []
-    for unroll in (1, 8):
+    for unroll in args.unrolls:
         cases = [
             ("plain", plain_learner("q_learning", env, num_steps, unroll)),
             ("plain + scatter hints", plain_learner("q_learning", env, num_steps, unroll, True)),

@@ -270,14 +270,21 @@ def main() -> None:
     grid_rows = bench_grid(grid_sizes, sweeps=20 if args.quick else 200)
     lives, discount = ((2, 3), 0.9) if args.quick else ((2, 3, 4, 5), 0.9)
     tol = 1e-7
+    suite = "layouts-quick" if args.quick else "layouts"
+    write_tables(suite, grid_rows, [], discount, tol)  # kept if the mdpax rows run out of time
     try:
         import mdpax  # noqa: F401
-
-        jax.config.update("jax_enable_x64", True)  # mdpax's own setting; after the grid rows
-        mdpax_rows = bench_mdpax(lives, discount, tol, sweeps=10 if args.quick else 50)
     except ImportError as error:
         print(f"mdpax not available ({error}); skipping its rows", file=sys.stderr)
-        mdpax_rows = []
+        return
+    jax.config.update("jax_enable_x64", True)  # mdpax's own setting; after the grid rows
+    mdpax_rows = []
+    for life in lives:
+        mdpax_rows += bench_mdpax([life], discount, tol, sweeps=10 if args.quick else 50)
+        write_tables(suite, grid_rows, mdpax_rows, discount, tol)
+
+
+def write_tables(suite: str, grid_rows, mdpax_rows, discount: float, tol: float) -> None:
     grid_table = markdown_table(
         ["operator", "states", "s / sweep", "x old", "compile s", "max |V - V_old|"],
         [
@@ -321,7 +328,6 @@ def main() -> None:
         f"mdpax De Moor perishable inventory (float64, discount {discount}, tol {tol:g}; "
         f"mdpax stops on max_diff):\n\n{mdpax_table}\n"
     )
-    suite = "layouts-quick" if args.quick else "layouts"
     path = write_result(suite, grid_rows + mdpax_rows, markdown, {"discount": discount})
     print(markdown)
     print(f"wrote {path}")

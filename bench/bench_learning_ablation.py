@@ -110,9 +110,9 @@ def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool, flat:
     return jax.vmap(agent)
 
 
-def kernels_per_step(fn, keys, unroll: int) -> int | None:
-    """Fusion computations called in the compiled while-loop body, divided by the unroll."""
-    text = jax.jit(fn).lower(keys).compile().as_text()
+def kernels_per_step(text: str, unroll: int) -> int | None:
+    """Fusion computations called in the while-loop body of compiled HLO ``text``, divided by
+    the unroll."""
     bodies = re.findall(r"body=(%?[\w.\-]+)", text)
     if not bodies:
         return None
@@ -178,14 +178,16 @@ def main() -> None:
                 library_learner("q_learning", env, num_steps, unroll, "full"),
             ),
         ]
-        library_q = np.asarray(jax.jit(cases[5][1])(keys))
         plain_rate = None
+        tables = {}
+        start = len(rows)
         for method, fn in cases:
             timing = time_compiled(fn, keys, repeats=5)
             rate = num_agents * num_steps / timing["seconds"]
             plain_rate = plain_rate or rate
-            out = jax.jit(fn)(keys)
-            q = np.asarray(out[0] if isinstance(out, tuple) else out)
+            compiled = jax.jit(fn).lower(keys).compile()  # its output and its HLO, one compile
+            out = compiled(keys)
+            tables[method] = np.asarray(out[0] if isinstance(out, tuple) else out)
             rows.append(
                 {
                     "method": method,
@@ -194,12 +196,14 @@ def main() -> None:
                     "steps": num_steps,
                     "agent_steps_per_s": rate,
                     "x_plain": rate / plain_rate,
-                    "kernels_per_step": kernels_per_step(fn, keys, unroll),
-                    "q_equals_td_q_learning": bool(np.array_equal(q, library_q)),
+                    "kernels_per_step": kernels_per_step(compiled.as_text(), unroll),
                     **timing,
                 }
             )
             print(rows[-1], flush=True)
+        library_q = tables["td.q_learning (metrics=none)"]
+        for row in rows[start:]:
+            row["q_equals_td_q_learning"] = bool(np.array_equal(tables[row["method"]], library_q))
         write_rows(rows, args.quick)
 
 

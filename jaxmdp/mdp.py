@@ -223,6 +223,40 @@ class DenseTransition:
         _check_probabilities("transition", prob)
 
 
+#: Entries of ``[S, A, K]`` per block of the sparse ``expect`` on CPU, where XLA gathers
+#: ``values[next_state]`` into a buffer before the row sums: blocks of states keep that
+#: buffer at 8 MiB (float32) instead of 4 bytes per entry (381 MiB at S = 10^6, A = 5,
+#: K = 20), at the same speed (2-core CPU, S = 10^5 and 10^6). GPUs fuse the gather into
+#: the sums and run the unblocked form.
+EXPECT_BLOCK_ENTRIES = 2**21
+
+
+def _gathered_sums(
+    prob: jax.Array, next_state: jax.Array, values: jax.Array, dtype: Any
+) -> jax.Array:
+    """prob, next_state [S, ..., K], values [S] -> [S, ...]: sum_k prob values[next_state]."""
+    return jnp.sum(prob.astype(dtype) * values[next_state], axis=-1)
+
+
+def _blocked_gathered_sums(
+    prob: jax.Array, next_state: jax.Array, values: jax.Array, dtype: Any, block_states: int
+) -> jax.Array:
+    """:func:`_gathered_sums` over blocks of ``block_states`` states (the last block ends at
+    S, overlapping the one before it: every row is computed the same way, once or twice)."""
+    num_states = prob.shape[0]
+    num_blocks = -(-num_states // block_states)
+
+    def block(index, expected):
+        start = jnp.minimum(index * block_states, num_states - block_states)
+        rows = [jax.lax.dynamic_slice_in_dim(x, start, block_states) for x in (prob, next_state)]
+        return jax.lax.dynamic_update_slice_in_dim(
+            expected, _gathered_sums(*rows, values, dtype), start, axis=0
+        )
+
+    expected = jnp.zeros(prob.shape[:-1], dtype)
+    return jax.lax.fori_loop(0, num_blocks, block, expected)
+
+
 @pytree_dataclass
 class SparseTransition:
     """P as K successors per pair: ``next_state [S, A, K]`` int32 and ``prob [S, A, K]``.
@@ -232,7 +266,7 @@ class SparseTransition:
 
     Memory layout (measured in bench/bench_scale.py, 2-core CPU, S = 10^5, A = 5, K = 20):
     [S, A, K] with K innermost (one contiguous row per pair) is the fastest order for
-    ``expect`` (a gather, a multiply and a row sum that XLA fuses); [S, K, A] was 1.3x and
+    ``expect`` (a gather, a multiply and a row sum; see ``EXPECT_BLOCK_ENTRIES`` for CPU); [S, K, A] was 1.3x and
     [K, S, A] 5x slower. int32 indices (half the bytes of int64). ``push`` is a segment sum
     over the flattened successors (1.5x faster than ``.at[].add`` on the [S, A, K] array;
     sorting the successors first for ``indices_are_sorted`` was 4x slower).
@@ -260,12 +294,25 @@ class SparseTransition:
 
     def expect(self, values: jax.Array) -> jax.Array:
         """values [S] -> [S, A]: sum_k prob[s, a, k] values[next_state[s, a, k]]."""
-        if self.prob.shape[-2] == 1:
+        prob, next_state = self.prob, self.next_state
+        one_action = prob.shape[-2] == 1
+        if one_action:
             # One action per state (a policy's chain, :meth:`restrict`): XLA's CPU gather was
             # 5x slower per entry with the unit axis than on the squeezed [S, K] arrays.
-            prob, next_state = self._prob(values)[..., 0, :], self.next_state[..., 0, :]
-            return jnp.sum(prob * values[next_state], axis=-1)[..., None]
-        return jnp.sum(self._prob(values) * values[self.next_state], axis=-1)
+            prob, next_state = prob[..., 0, :], next_state[..., 0, :]
+        dtype = jnp.promote_types(prob.dtype, values.dtype)
+        if values.ndim == 1 and prob.size > 2 * EXPECT_BLOCK_ENTRIES:
+            block_states = max(1, EXPECT_BLOCK_ENTRIES // (prob.size // prob.shape[0]))
+            expected = jax.lax.platform_dependent(
+                prob,
+                next_state,
+                values,
+                cpu=lambda *args: _blocked_gathered_sums(*args, dtype, block_states),
+                default=lambda *args: _gathered_sums(*args, dtype),
+            )
+        else:
+            expected = _gathered_sums(prob, next_state, values, dtype)
+        return expected[..., None] if one_action else expected
 
     def push(self, weights: jax.Array) -> jax.Array:
         """weights [S, A] -> [S]: sum over (s, a, k) landing on s' of weights(s, a) prob."""

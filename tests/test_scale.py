@@ -129,6 +129,38 @@ def test_push_is_a_segment_sum_equal_to_the_dense_push(x64):
     )
 
 
+def test_blocked_cpu_expect_equals_the_one_pass_expect(monkeypatch, x64):
+    """Blocks of 7 states (the last one overlapping) over S = 60 equal the one-pass sums to
+    rounding (XLA may order a row's sum differently), for the [S, A, K] layout, a restricted
+    [S, 1, K] chain and bfloat16 storage, under vmap and grad; the compiled scratch is a
+    block's, not the [S, A, K] gather's."""
+    sparse, _ = sparse_and_dense()
+    transition = sparse.transition
+    values = jnp.asarray(np.random.default_rng(2).normal(size=60))
+    chain = transition.restrict(jnp.arange(60) % 5)
+    rounded = transition.with_probability_dtype(jnp.bfloat16)
+    batch = jnp.stack([values, -values])
+
+    def outputs(layout):
+        grad = jax.grad(lambda v: jnp.sum(jnp.sin(layout.expect(v))))(values)
+        return layout.expect(values), grad, jax.vmap(layout.expect)(batch)
+
+    def temp_bytes(layout):
+        compiled = jax.jit(layout.expect).lower(values).compile()
+        return compiled.memory_analysis().temp_size_in_bytes
+
+    layouts = {"sparse": (transition, 5 * 20), "chain": (chain, 20), "bfloat16": (rounded, 100)}
+    one_pass = {name: outputs(layout) for name, (layout, _) in layouts.items()}
+    one_pass_temp = temp_bytes(transition)
+    for name, (layout, entries_per_state) in layouts.items():
+        monkeypatch.setattr(mdp_module, "EXPECT_BLOCK_ENTRIES", 7 * entries_per_state)
+        for blocked, expected in zip(outputs(layout), one_pass[name]):
+            np.testing.assert_allclose(blocked, expected, rtol=0, atol=1e-14, err_msg=name)
+        if name == "sparse":
+            gathered_bytes = 60 * entries_per_state * 8
+            assert one_pass_temp >= gathered_bytes > 4 * temp_bytes(transition)
+
+
 def test_policy_iteration_on_a_hundred_thousand_state_sparse_mdp_takes_seconds(x64):
     """Issue 13: no dense S x S system; BiCGSTAB evaluation on the matrix-free operator."""
     next_state, prob, reward, discount = mdpsolver_family(100_000, num_actions=2, successors=3)

@@ -266,10 +266,11 @@ class SparseTransition:
 
     Memory layout (measured in bench/bench_scale.py, 2-core CPU, S = 10^5, A = 5, K = 20):
     [S, A, K] with K innermost (one contiguous row per pair) is the fastest order for
-    ``expect`` (a gather, a multiply and a row sum; see ``EXPECT_BLOCK_ENTRIES`` for CPU); [S, K, A] was 1.3x and
-    [K, S, A] 5x slower. int32 indices (half the bytes of int64). ``push`` is a segment sum
-    over the flattened successors (1.5x faster than ``.at[].add`` on the [S, A, K] array;
-    sorting the successors first for ``indices_are_sorted`` was 4x slower).
+    ``expect`` (a gather, a multiply and a row sum; on CPU in blocks of states,
+    ``EXPECT_BLOCK_ENTRIES``); [S, K, A] was 1.3x and [K, S, A] 5x slower. int32 indices
+    (half the bytes of int64). ``push`` is a segment sum over the flattened successors (1.5x
+    faster than ``.at[].add`` on the [S, A, K] array; sorting the successors first for
+    ``indices_are_sorted`` was 4x slower).
 
     Reduced-precision storage: ``prob`` may be bfloat16 or float16 (see
     :meth:`with_probability_dtype`); every operation then converts it to the dtype of its

@@ -597,10 +597,11 @@ def policy_iteration(
 
     Evaluation (``method``, see :func:`policy_evaluation`): ``"exact"`` is a dense LU solve;
     ``"iterative"`` is BiCGSTAB on the matrix-free operator, warm-started from the previous
-    policy's values, to ||V - V^pi||_inf <= e = tol (1 - gamma) / (1 + gamma) (at most
+    policy's values, to ||V - V^pi||_inf <= e = tol (1 - gamma) / (2 (1 + gamma)) (at most
     ``max_evaluation_products`` products each); ``"auto"`` (default) is exact while
     S <= 1024. With iterative evaluation the improvement slack also covers the evaluation
-    error (2 gamma e), so a stable policy's values have ||T V - V|| <= 2 gamma e +
+    error (2 gamma e) and its rounding part (64 ulps of |q|) is capped at tol (1 - gamma) / 2,
+    so a stable policy's values have ||T V - V|| <= tol (1 - gamma) / 2 + 2 gamma e +
     (1 - gamma) e = tol (1 - gamma), hence ||V - V*||_inf <= tol; ``converged`` checks that
     bound on the returned values (residual <= tol (1 - gamma); with discount 1: <= tol), so it
     is False where the dtype cannot resolve it (float32 with a tiny ``tol``).
@@ -641,8 +642,12 @@ def _policy_iteration(
         )
     initial_policy = jnp.asarray(initial_policy).astype(jnp.int32)
     discounted = mdp.discount < 1.0
-    evaluation_tol = jnp.where(discounted, tol * (1.0 - mdp.discount) / (1.0 + mdp.discount), tol)
+    certificate = jnp.where(discounted, tol * (1.0 - mdp.discount), tol)  # on ||T V - V||
+    # Iterative, discounted: half the certificate for the evaluation ((1 + gamma) e, see the
+    # docstring), half for the improvement's rounding slack.
+    evaluation_tol = jnp.where(discounted, certificate / (2.0 * (1.0 + mdp.discount)), tol)
     evaluation_error = 0.0 if method == "exact" else 2.0 * mdp.discount * evaluation_tol
+    slack_cap = jnp.where(discounted & (method != "exact"), certificate / 2.0, jnp.inf)
 
     def improve(policy, values):
         q = bellman.q_values(mdp, values)
@@ -652,6 +657,7 @@ def _policy_iteration(
         current = jnp.where(available, current, -jnp.inf)
         best_q = jnp.take_along_axis(q, best[:, None], axis=1)[:, 0]
         slack = 64.0 * jnp.finfo(q.dtype).eps * jnp.maximum(1.0, jnp.abs(best_q))
+        slack = jnp.minimum(slack, slack_cap)
         return jnp.where(best_q - current > slack + evaluation_error, best, policy)
 
     def evaluate(policy, values):
@@ -686,7 +692,7 @@ def _policy_iteration(
     q = bellman.q_values(mdp, values)
     residual = _sup(mdp, bellman.masked_max(mdp, q) - values)
     if method != "exact":  # the certificate ||T V - V|| <= tol (1 - gamma), not the flags
-        evaluated = residual <= jnp.where(discounted, tol * (1.0 - mdp.discount), tol)
+        evaluated = residual <= certificate
     return Solution(
         values=values,
         q_values=q,

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import enable_x64
 
 import jaxmdp
 from jaxmdp import bellman, placement, solvers
@@ -154,7 +155,7 @@ def test_blocked_cpu_expect_equals_the_one_pass_expect(monkeypatch, x64):
     one_pass_temp = temp_bytes(transition)
     for name, (layout, entries_per_state) in layouts.items():
         monkeypatch.setattr(mdp_module, "EXPECT_BLOCK_ENTRIES", 7 * entries_per_state)
-        for blocked, expected in zip(outputs(layout), one_pass[name]):
+        for blocked, expected in zip(outputs(layout), one_pass[name], strict=True):
             np.testing.assert_allclose(blocked, expected, rtol=0, atol=1e-14, err_msg=name)
         if name == "sparse":
             gathered_bytes = 60 * entries_per_state * 8
@@ -177,6 +178,22 @@ def test_policy_iteration_on_a_hundred_thousand_state_sparse_mdp_takes_seconds(x
     # that is not optimal has a residual of the size of its improvement), and it is greedy.
     assert float(bellman.bellman_residual(mdp, pi.values)) <= 1e-8
     np.testing.assert_array_equal(pi.policy, bellman.greedy_policy(mdp, pi.values))
+
+
+def test_iterative_policy_iteration_certifies_a_float32_solve_at_tol():
+    """MDPSolver's family in float32 at tol 1e-3, S = 10^4: |V| ~ 15, so 64 ulps of |q|
+    (1.1e-4) exceed the whole certificate tol (1 - gamma) = 1e-4; with the rounding slack
+    capped at half of it (and the evaluation given the other half) the stable policy is
+    certified: converged, and V within tol of a float64 V*."""
+    next_state, prob, reward, discount = mdpsolver_family(10_000)
+    mdp = jaxmdp.MDP.from_sparse(next_state, prob, reward, discount)  # float32 without x64
+    pi = jaxmdp.policy_iteration(mdp, method="iterative", tol=1e-3)
+    assert pi.values.dtype == jnp.float32
+    assert bool(pi.converged) and float(pi.residual) <= 1e-3 * (1 - 0.9)
+    with enable_x64():
+        exact = jaxmdp.MDP.from_sparse(next_state, prob, reward, discount)
+        optimal = jaxmdp.value_iteration(exact, tol=1e-9).values
+        assert sup(pi.values, optimal) <= 1e-3
 
 
 class CountingReporter:

@@ -6,7 +6,8 @@
 #   bash bench/run_gpu.sh SECONDS_PER_SCRIPT script [script ...]
 # For mdpax (bench_layouts.py, bench_scale.py), install every wheel but orbax-0.1.7: it shadows
 # the image's orbax-checkpoint and imports jax.experimental.gda_serialization, which JAX 0.11
-# removed (use $(ls .whl/*.whl | grep -v orbax) in that line; not yet tried on the device).
+# removed (use $(ls .whl/*.whl | grep -v orbax) in that line; on the H200 image, 2026-12-15,
+# mdpax then imported with the image's orbax-checkpoint 0.12.4).
 set -u
 limit=$1; shift
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false

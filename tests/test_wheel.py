@@ -12,6 +12,7 @@ checks that ``jaxmdp`` is imported from the venv)."""
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import sysconfig
@@ -151,6 +152,8 @@ def test_installed_demo_quick_writes_every_picture_and_the_animation(installed, 
     for name in EXPECTED_PICTURES:
         assert (tmp_path / name).stat().st_size > 10_000, name
         assert _not_blank(tmp_path / name), name
+    balanced = re.search(r"trained controller balances (\d+) of", completed.stdout)
+    assert balanced, completed.stdout
     with Image.open(tmp_path / "cartpole_trained.gif") as gif:
-        assert gif.is_animated and gif.n_frames > 10
-    assert "trained controller balances" in completed.stdout
+        # --quick draws the episode up to its end, at most its first 40 steps
+        assert gif.is_animated and gif.n_frames == min(int(balanced.group(1)), 40) > 10

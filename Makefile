@@ -16,12 +16,13 @@ demo: $(STAMP)
 	$(BIN)/jaxmdp demo --out demo-output
 
 # pytest exits 5 when it collects nothing; that is a failure here, as any non-zero exit is.
-# Two workers: most of the suite's time is XLA compiling on one core each. loadgroup keeps a
-# module marked xdist_group (the notebooks, the wheel: each builds once in a module fixture)
-# on one worker; tests/conftest.py starts the longest tests first.
+# Two workers: most of the suite's time is XLA compiling on one core each. loadfile runs each
+# test file on one worker, so the tests of a file share its compiled programs and module
+# fixtures (the notebooks, the wheel, solved MDPs); a split file would compile them twice.
+# tests/conftest.py orders the files, longest first (--no-loadscope-reorder keeps that order).
 TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 lint: $(STAMP)
 	$(BIN)/ruff format --check .

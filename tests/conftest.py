@@ -43,16 +43,32 @@ def run_on_forced_cpu_devices(script: str, num_devices: int = 4) -> None:
     assert completed.returncode == 0, completed.stderr[-3000:]
 
 
-# The longest tests (about 40 s or more each on the 2-core CI machine, the notebooks' fixture
-# over 4 minutes) start first: pytest-xdist hands tests out in collection order, and one of
-# these collected last would leave the other worker idle while it runs.
+# make test runs each file on one worker (--dist loadfile), handing out files in this order:
+# the longest first (seconds on the 2-core CI machine, from --durations; the notebooks' fixture
+# about 4 minutes), so no long file is left for the end while the other worker idles. Files
+# not listed follow in collection order.
 LONG_FIRST = (
-    "tests/test_notebooks.py::test_notebook_runs_top_to_bottom",
+    "tests/test_notebooks.py",
     "tests/test_wheel.py",
-    "tests/test_readme.py",
-    "tests/envs/test_brax_adapter.py::test_tiny_brax_ppo",
-    "tests/test_reliability_summary.py",
-    "tests/test_linear_td.py::test_acrobot",
+    "tests/test_bayes.py",
+    "tests/test_solvers.py",
+    "tests/test_determinism.py",
+    "tests/pg/test_linear_gaussian.py",
+    "tests/test_scale.py",
+    "tests/envs/test_gridworld.py",
+    "tests/test_model.py",
+    "tests/pg/test_sampled.py",
+    "tests/test_implicit.py",
+    "tests/test_td.py",
+    "tests/test_solver_properties.py",
+    "tests/envs/test_brax_adapter.py",
+    "tests/pg/test_pg_exact.py",
+    "tests/test_checkpoint.py",
+    "tests/pg/test_pg_train.py",
+    "tests/test_linear_td.py",
+    "tests/envs/test_core.py",
+    "tests/test_inverse.py",
+    "tests/test_edge_cases.py",
 )
 
 

@@ -26,7 +26,8 @@ import nbformat  # noqa: E402
 import pytest  # noqa: E402
 from nbclient import NotebookClient  # noqa: E402
 
-# One worker runs this module (make test: --dist loadgroup), so the executing fixture runs once.
+# One worker runs this module (make test: --dist loadfile; under --dist loadgroup, this mark),
+# so the executing fixture runs once.
 pytestmark = pytest.mark.xdist_group("notebooks")
 NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 # Figures each notebook shows under the small switch (a missing plot must fail the test).

@@ -31,7 +31,8 @@ EXPECTED_PICTURES = {
     "cartpole_training.png",
 }
 
-# One worker runs this module (make test: --dist loadgroup), so the wheel is built once.
+# One worker runs this module (make test: --dist loadfile; under --dist loadgroup, this mark),
+# so the wheel is built once.
 pytestmark = pytest.mark.xdist_group("wheel")
 
 

@@ -339,16 +339,13 @@ def section_cartpole(out: Path, quick: bool) -> dict:
         lambda obs, key: jnp.clip(policy.mean(trained, obs), -1.0, 1.0),
         horizon,
     )
-    balanced = int(np.argmax(np.asarray(episode.done))) + 1 if np.any(episode.done) else horizon
-    # --quick draws the first 40 frames only (drawing is about 0.1 s a frame on a CPU).
-    frames = (
-        episode
-        if not quick
-        else jax.tree_util.tree_map(lambda leaf: leaf[: min(balanced, 40)], episode.states)
-    )
+    # --quick draws at most the first 40 frames (drawing is about 0.1 s a frame on a CPU);
+    # animate stops at the episode's end either way.
+    frames = jax.tree_util.tree_map(lambda leaf: leaf[:40], episode) if quick else episode
     animation = plot.animate(
         env, params, frames, out / "cartpole_trained.gif", fps=25, title="trained CartPole-MJX"
     )
+    balanced = int(np.argmax(np.asarray(episode.done))) + 1 if np.any(episode.done) else horizon
     print(f"trained controller balances {balanced} of {horizon} steps: {animation}")
     change = f"{returns[0] / horizon:.2f} -> {returns[-1] / horizon:.2f}"
     return {"cart-pole: return / max, first -> last iteration": change}

@@ -29,7 +29,10 @@ straight away, so drawing adds no float64 copy). Rows:
 Accuracy: ||V - V*||_inf against a float64 reference (jaxmdp policy iteration, exact to its
 BiCGSTAB tolerance 1e-10, certified by its Bellman residual), for every library.
 
-Usage: python bench/bench_scale.py [--quick] [--sizes 10000 100000] [--libraries ...]
+``--rounds N`` runs the libraries N times in turn (a fresh subprocess each): on a shared CPU whose
+speed drifts over tens of seconds, compare libraries within one round.
+
+Usage: python bench/bench_scale.py [--quick] [--sizes 10000 100000] [--libraries ...] [--rounds N]
 """
 
 from __future__ import annotations
@@ -425,12 +428,14 @@ def markdown(rows: list[dict]) -> str:
     for row in rows:
         if "seconds" not in row:
             status = row.get("skipped") or row.get("failed", "")[:80]
-            table.append([row["states"], row["library"], "-", "-", "-", "-", "-", status, "-"])
+            row_start = [row["states"], row.get("round", 1), row["library"]]
+            table.append(row_start + ["-"] * 5 + [status, "-"])
             continue
         error = row.get("error")
         table.append(
             [
                 row["states"],
+                row.get("round", 1),
                 row["library"],
                 row["solver"],
                 row["seconds"],
@@ -445,6 +450,7 @@ def markdown(rows: list[dict]) -> str:
         )
     header = [
         "S",
+        "round",
         "library",
         "solver",
         "solve s",
@@ -463,6 +469,13 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="*")
     parser.add_argument("--libraries", nargs="*", default=list(LIBRARIES))
     parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per worker")
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        help="run the libraries this many times in turn, each in a fresh subprocess (a speed "
+        "ratio on a noisy machine is read within a round)",
+    )
     parser.add_argument("--worker", nargs=3, metavar=("LIBRARY", "S", "REFERENCE"))
     args = parser.parse_args()
     if args.worker:
@@ -492,10 +505,11 @@ def main() -> None:
             else:
                 for row in run_worker("reference", num_states, reference, args.timeout):
                     rows.append({"states": num_states, **row})
-            for library in libraries:
-                for row in run_worker(library, num_states, reference, args.timeout):
-                    rows.append({"states": num_states, **row})
-                    print(json.dumps(rows[-1], default=float), flush=True)
+            for round_ in range(1, args.rounds + 1):
+                for library in libraries:
+                    for row in run_worker(library, num_states, reference, args.timeout):
+                        rows.append({"states": num_states, "round": round_, **row})
+                        print(json.dumps(rows[-1], default=float), flush=True)
     table = markdown(rows)
     print(table)
     suite = "scale-quick" if args.quick else "scale"

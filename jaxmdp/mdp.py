@@ -20,6 +20,7 @@ the first offending index. Under ``jit``/``vmap`` (traced inputs) nothing is che
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -238,23 +239,42 @@ def _gathered_sums(
     return jnp.sum(prob.astype(dtype) * values[next_state], axis=-1)
 
 
+def _shard_groups(num_states: int) -> int:
+    """How many equal groups of states the CPU ``expect`` walks side by side: the largest
+    divisor of S that every mesh size up to the number of CPU devices divides (1 on one
+    device). A mesh of D CPU devices along S (``placement.shard``) then holds whole groups and
+    GSPMD runs each device's blocks on its own rows; one loop over blocks of the [S] axis made
+    it all-gather the whole layout onto every device (value iteration on 2 forced devices,
+    S = 10^5: 334 MiB of compiled scratch instead of 12 MiB). Walking groups costs 1.4-1.9x
+    per unsharded ``expect`` in such a process (2-core CPU); one device walks one group."""
+    return math.gcd(num_states, math.lcm(*range(1, len(jax.devices("cpu")) + 1)))
+
+
 def _blocked_gathered_sums(
     prob: jax.Array, next_state: jax.Array, values: jax.Array, dtype: Any, block_states: int
 ) -> jax.Array:
-    """:func:`_gathered_sums` over blocks of ``block_states`` states (the last block ends at
-    S, overlapping the one before it: every row is computed the same way, once or twice)."""
+    """:func:`_gathered_sums` in blocks of about ``block_states`` states (the last block ends
+    at S, overlapping the one before it: every row is computed the same way, once or twice).
+    With G = :func:`_shard_groups` > 1 the states are G equal groups [G, S / G, ...] and each
+    step sums the same slice of every group."""
     num_states = prob.shape[0]
-    num_blocks = -(-num_states // block_states)
+    groups = _shard_groups(num_states)
+    per_group = num_states // groups
+    block = max(1, min(per_group, block_states // groups))
+    num_blocks = -(-per_group // block)
+    axis = 0 if groups == 1 else 1
+    if groups > 1:
+        prob, next_state = (x.reshape(groups, per_group, *x.shape[1:]) for x in (prob, next_state))
 
-    def block(index, expected):
-        start = jnp.minimum(index * block_states, num_states - block_states)
-        rows = [jax.lax.dynamic_slice_in_dim(x, start, block_states) for x in (prob, next_state)]
+    def step(index, expected):
+        start = jnp.minimum(index * block, per_group - block)
+        rows = [jax.lax.dynamic_slice_in_dim(x, start, block, axis) for x in (prob, next_state)]
         return jax.lax.dynamic_update_slice_in_dim(
-            expected, _gathered_sums(*rows, values, dtype), start, axis=0
+            expected, _gathered_sums(*rows, values, dtype), start, axis
         )
 
-    expected = jnp.zeros(prob.shape[:-1], dtype)
-    return jax.lax.fori_loop(0, num_blocks, block, expected)
+    expected = jax.lax.fori_loop(0, num_blocks, step, jnp.zeros(prob.shape[:-1], dtype))
+    return expected.reshape(num_states, *expected.shape[axis + 1 :])
 
 
 @pytree_dataclass

@@ -4,7 +4,9 @@ gives the results of one device (issues 13 and 20).
 The sharded solves run in one subprocess with 4 host devices
 (XLA_FLAGS=--xla_force_host_platform_device_count=4 must be set before JAX starts, as in
 tests/test_sweep_devices.py), on meshes of the first 2 and of all 4 devices; it writes the
-solutions to an .npz that this process compares to its own one-device solves.
+solutions to an .npz that this process compares to its own one-device solves. Both forms of
+the sparse ``expect`` run there: one pass (GPU, small S) and the CPU's loop over blocks of
+states, each checked to all-gather only the values, never the layout.
 """
 
 from __future__ import annotations
@@ -54,15 +56,28 @@ import jaxmdp
 from jaxmdp import placement
 import test_sharding as case
 
+import jaxmdp.mdp as mdp_module
+
 mdp = jaxmdp.MDP.from_sparse(*case.family())
+one_pass_entries = mdp_module.EXPECT_BLOCK_ENTRIES
 results = {{}}
 for devices in (2, 4):
     mesh = Mesh(np.asarray(jax.devices()[:devices]), ("states",))
     sharded = placement.shard(mdp, mesh)
     assert len(sharded.transition.prob.sharding.device_set) == devices
     assert sharded.transition.prob.addressable_shards[0].data.shape[0] == case.NUM_STATES // devices
-    for name, value in case.solve_all(sharded).items():
-        results[f"{{devices}}/{{name}}"] = value
+    for path, block_entries in [("one-pass", one_pass_entries), ("blocked", 7 * 100)]:
+        # "blocked": the CPU expect's loop over blocks of states, forced at this small S
+        mdp_module.EXPECT_BLOCK_ENTRIES = block_entries
+        jax.clear_caches()  # the solvers' jits were traced with the other form
+        for name, value in case.solve_all(sharded).items():
+            results[f"{{devices}}/{{path}}/{{name}}"] = value
+        # Each device sums its own rows: XLA all-gathers the values [S], never the layout.
+        solve = jax.jit(lambda m: jaxmdp.value_iteration(m, tol=1e-9))
+        gathers = [line for line in solve.lower(sharded).compile().as_text().splitlines()
+                   if " all-gather(" in line]
+        layout = f"[{{case.NUM_STATES}},5,20]"
+        assert gathers and not any(layout in line for line in gathers), (path, gathers)
 np.savez({out!r}, **results)
 """
 
@@ -75,10 +90,10 @@ def test_sharded_solves_on_two_and_four_devices_equal_one_device(tmp_path):
     with enable_x64():
         single = solve_all(jaxmdp.MDP.from_sparse(*family()))
     for devices in (2, 4):
-        for name, value in single.items():
-            np.testing.assert_allclose(
-                sharded[f"{devices}/{name}"], value, rtol=1e-10, atol=1e-10, err_msg=name
-            )
+        for path in ("one-pass", "blocked"):
+            for name, value in single.items():
+                key = f"{devices}/{path}/{name}"
+                np.testing.assert_allclose(sharded[key], value, rtol=1e-10, atol=1e-10, err_msg=key)
     assert np.abs(single["vi_values"]).max() > 1.0  # a real solve, not all zeros
 
 

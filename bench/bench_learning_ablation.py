@@ -16,7 +16,10 @@ launches):
 - ``library stream, keys drawn per block``: the same with the block's ``fold_in`` keys
   computed before the scan (the same bits).
 - ``library stream, flat [S * A] table``: the same with the table flattened.
-- ``td.q_learning (metrics=none)`` and ``(metrics=full)``.
+- ``td.q_learning (metrics=none)`` and ``(metrics=full)``, with the backend's default
+  ``driver.DRAW_AHEAD_STEPS`` (none: every step draws its own randomness).
+- ``td.q_learning (metrics=none), drawn N ahead``: the same with the keys and noise of N steps
+  drawn in one vmapped call before those steps' scan (1: per step).
 
 Usage: python bench/bench_learning_ablation.py [--quick] [--agents N] [--steps T] [--unrolls U ...]
 """
@@ -43,6 +46,7 @@ from bench_learning import (  # noqa: E402
 from common import markdown_table, time_compiled, write_result  # noqa: E402
 
 from jaxmdp import envs, exploration  # noqa: E402
+from jaxmdp.td import driver  # noqa: E402
 
 GPU = jax.devices()[0].platform == "gpu"
 
@@ -108,6 +112,24 @@ def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool, flat:
         return q.reshape(num_states, num_actions)
 
     return jax.vmap(agent)
+
+
+def drawn_ahead(fn, steps: int):
+    """``fn`` traced with ``steps`` steps' randomness drawn ahead (driver.DRAW_AHEAD_STEPS)."""
+    backend = jax.default_backend()
+
+    def traced(keys):
+        saved = driver.DRAW_AHEAD_STEPS.get(backend)
+        driver.DRAW_AHEAD_STEPS[backend] = steps
+        try:
+            return fn(keys)
+        finally:
+            if saved is None:
+                del driver.DRAW_AHEAD_STEPS[backend]
+            else:
+                driver.DRAW_AHEAD_STEPS[backend] = saved
+
+    return traced
 
 
 def kernels_per_step(text: str, unroll: int) -> int | None:
@@ -177,6 +199,15 @@ def main() -> None:
                 "td.q_learning (metrics=full)",
                 library_learner("q_learning", env, num_steps, unroll, "full"),
             ),
+            *[
+                (
+                    f"td.q_learning (metrics=none), drawn {ahead} ahead",
+                    drawn_ahead(
+                        library_learner("q_learning", env, num_steps, unroll, "none"), ahead
+                    ),
+                )
+                for ahead in (1, 8, 128)
+            ],
         ]
         plain_rate = None
         tables = {}

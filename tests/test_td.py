@@ -342,6 +342,28 @@ def test_learners_take_an_mdp_and_their_stream_does_not_depend_on_log_every():
     assert np.abs(np.asarray(direct.q_values)).max() > 0
 
 
+@pytest.mark.parametrize("algorithm", ["q_learning", "double_q_learning"])
+def test_randomness_drawn_ahead_gives_bitwise_the_same_run(monkeypatch, algorithm):
+    # Drawing ahead (driver.DRAW_AHEAD_STEPS) switched on for this backend: the same stream,
+    # drawn in vmapped chunks before each chunk's scan, must give the same tables and metrics.
+    # 7 steps ahead: a block of 20 steps is two chunks and a rest of 6.
+    ahead = 7
+    env = envs.GridWorld(["S.+", "..."], max_steps_in_episode=6)
+    kwargs = dict(num_steps=40, log_every=20, learning_rate=0.5, epsilon=0.5, unroll=2)
+    run = functools.partial(getattr(td, algorithm), env, None, jax.random.key(8), **kwargs)
+    per_step = run()
+    monkeypatch.setitem(td.driver.DRAW_AHEAD_STEPS, jax.default_backend(), ahead)
+    assert td.driver.draws_ahead() == ahead
+    drawn_ahead = run()
+    for name, left, right in [
+        ("q_values", per_step.q_values, drawn_ahead.q_values),
+        ("reward", per_step.metrics.reward, drawn_ahead.metrics.reward),
+        ("episodes", per_step.metrics.episodes, drawn_ahead.metrics.episodes),
+    ]:
+        np.testing.assert_array_equal(left, right, err_msg=name)
+    assert int(per_step.metrics.episodes.sum()) > 2  # the runs cross episode ends
+
+
 def test_num_episodes_budget_is_the_prefix_of_a_step_budget_and_counts_truncations():
     # Goal '+' terminates; the time limit of 5 truncates the episodes that miss it.
     env = envs.GridWorld(["S.+"], max_steps_in_episode=5)

@@ -17,7 +17,10 @@ each, so both give bitwise the same result.
 
 Randomness: step t of a run draws everything from ``jax.random.fold_in(run_key, t)``, a
 counter-based stream, so the result does not depend on ``log_every``, on the chunking, or
-on the budget (the first T steps of a longer run are the T-step run).
+on the budget (the first T steps of a longer run are the T-step run). A step-budget block can
+draw the randomness of ``DRAW_AHEAD_STEPS[backend]`` steps at a time, before their scan
+(:func:`draws_ahead`): the same bits, in fewer, wider kernels; by default every step draws
+its own.
 
 Notation: t the global env step (0-based); s_{t-1}, a_{t-1} the state and action of the
 transition step t makes, r_t its reward, s_t the state it reaches (before any auto-reset).
@@ -38,6 +41,13 @@ from jaxmdp.mdp import MDP, is_concrete
 from jaxmdp.pytree import pytree_dataclass
 
 CLOCKS = ("step", "visits")
+
+# Steps of a step-budget block whose keys and noise are drawn together, vmapped, before the
+# steps' scan, by backend (absent: 1, every step draws its own); bitwise the same stream. None
+# by default: on a 2-core CPU 8 and 128 steps ahead were slower than per-step drawing
+# (bench/RESULTS.md, learning_ablation); the GPU rows of bench_learning_ablation.py that
+# decide a GPU entry are not measured yet.
+DRAW_AHEAD_STEPS: dict[str, int] = {}
 
 
 # -- results ----------------------------------------------------------------------------
@@ -408,10 +418,13 @@ def learner(
         time = jnp.zeros((), jnp.int32)
         return LoopState(agent=agent.init(key_agent, obs), episode=episode, time=time, key=key_run)
 
-    def env_step(state: LoopState) -> LoopState:
+    def step_randomness(key: jax.Array, t: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Step t's env key and noise [A + 2]."""
+        key_env, key_noise = jax.random.split(jax.random.fold_in(key, t))
+        return key_env, exploration.noise(key_noise, num_actions, dtype)
+
+    def env_step(state: LoopState, key_env: jax.Array, noise: jax.Array) -> LoopState:
         t, s_tm1 = state.time, state.episode.obs
-        key_env, key_noise = jax.random.split(jax.random.fold_in(state.key, t))
-        noise = exploration.noise(key_noise, num_actions, dtype)
         a_tm1 = agent.act(state.agent, s_tm1, t, noise)
         obs, env_state, r_t, terminated, truncated, info = env.step(
             key_env, state.episode.env_state, a_tm1, env_params
@@ -433,24 +446,48 @@ def learner(
         )
         return LoopState(agent=agent_state, episode=episode, time=t + 1, key=state.key)
 
-    def step(state: LoopState) -> tuple[LoopState, Metrics | None]:
-        accumulator = _zero_accumulator(dtype, level, budget)
-        state = state.replace(episode=state.episode.replace(accumulator=accumulator))
-        if budget.unit == "steps":
+    def drawing_step(state: LoopState) -> LoopState:
+        return env_step(state, *step_randomness(state.key, state.time))
+
+    def steps_drawn_ahead(state: LoopState, length: int) -> LoopState:
+        """``length`` steps whose randomness is drawn first, in one vmapped call."""
+        times = state.time + jnp.arange(length, dtype=jnp.int32)
+        draws = jax.vmap(step_randomness, (None, 0))(state.key, times)
+        state, _ = jax.lax.scan(
+            lambda s, draw: (env_step(s, *draw), None), state, draws, unroll=min(unroll, length)
+        )
+        return state
+
+    def block_of_steps(state: LoopState) -> LoopState:
+        ahead = min(draws_ahead(), log_every)
+        if ahead == 1:
             state, _ = jax.lax.scan(
-                lambda s, _: (env_step(s), None),
+                lambda s, _: (drawing_step(s), None),
                 state,
                 None,
                 length=log_every,
                 unroll=min(unroll, log_every),
             )
+            return state
+        state, _ = jax.lax.scan(
+            lambda s, _: (steps_drawn_ahead(s, ahead), None), state, None, length=log_every // ahead
+        )
+        if log_every % ahead:
+            state = steps_drawn_ahead(state, log_every % ahead)
+        return state
+
+    def step(state: LoopState) -> tuple[LoopState, Metrics | None]:
+        accumulator = _zero_accumulator(dtype, level, budget)
+        state = state.replace(episode=state.episode.replace(accumulator=accumulator))
+        if budget.unit == "steps":
+            state = block_of_steps(state)
             steps_in_block = log_every
         else:
 
             def running(s):
                 return s.episode.accumulator.episodes < log_every
 
-            state = jax.lax.while_loop(running, env_step, state)
+            state = jax.lax.while_loop(running, drawing_step, state)
             steps_in_block = state.episode.accumulator.steps
         q_error, greedy_value = agent.evaluate(state.agent) if level != "none" else (0.0, 0.0)
         row = _block_metrics(
@@ -459,6 +496,12 @@ def learner(
         return state, row
 
     return Learner(init=init, step=step, result=result, budget=budget)
+
+
+def draws_ahead() -> int:
+    """Steps of a step-budget block whose randomness is drawn together before their scan, on
+    the default backend (``DRAW_AHEAD_STEPS``; 1: each step draws its own)."""
+    return DRAW_AHEAD_STEPS.get(jax.default_backend(), 1)
 
 
 def run(
@@ -530,6 +573,7 @@ def raise_if_nonfinite(first_nonfinite: jax.Array, check_finite: bool, where: st
 
 __all__ = [
     "CLOCKS",
+    "DRAW_AHEAD_STEPS",
     "METRICS",
     "Accumulator",
     "Agent",
@@ -544,6 +588,7 @@ __all__ = [
     "check_metrics",
     "check_state_finite",
     "check_unroll",
+    "draws_ahead",
     "env_discount",
     "learner",
     "raise_if_nonfinite",

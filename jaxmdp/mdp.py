@@ -240,10 +240,10 @@ def _gathered_sums(
 
 
 def _shard_groups(num_states: int) -> int:
-    """How many equal groups of states the CPU ``expect`` walks side by side: the largest
-    divisor of S that every mesh size up to the number of CPU devices divides (1 on one
-    device). A mesh of D CPU devices along S (``placement.shard``) then holds whole groups and
-    GSPMD runs each device's blocks on its own rows; one loop over blocks of the [S] axis made
+    """How many equal groups of states the CPU ``expect`` walks side by side: gcd(S, lcm(1, ...,
+    D)) for D CPU devices (1 on one device), which every mesh size d <= D dividing S divides.
+    A mesh of d CPU devices along S (``placement.shard``) then holds whole groups and GSPMD
+    runs each device's blocks on its own rows; one loop over blocks of the [S] axis made
     it all-gather the whole layout onto every device (value iteration on 2 forced devices,
     S = 10^5: 334 MiB of compiled scratch instead of 12 MiB). Walking groups costs 1.4-1.9x
     per unsharded ``expect`` in such a process (2-core CPU); one device walks one group."""

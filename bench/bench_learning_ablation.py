@@ -19,7 +19,8 @@ launches):
 - ``td.q_learning (metrics=none)`` and ``(metrics=full)``, with the backend's default
   ``driver.DRAW_AHEAD_STEPS`` (none: every step draws its own randomness).
 - ``td.q_learning (metrics=none), drawn N ahead``: the same with the keys and noise of N steps
-  drawn in one vmapped call before those steps' scan (1: per step).
+  drawn in one vmapped call before those steps' scan (against the per-step row above, while
+  no backend draws ahead by default).
 
 Usage: python bench/bench_learning_ablation.py [--quick] [--agents N] [--steps T] [--unrolls U ...]
 """
@@ -206,7 +207,7 @@ def main() -> None:
                         library_learner("q_learning", env, num_steps, unroll, "none"), ahead
                     ),
                 )
-                for ahead in (1, 8, 128)
+                for ahead in (8, 32, 128)
             ],
         ]
         plain_rate = None

@@ -263,7 +263,7 @@ def _blocked_gathered_sums(
     block = max(1, min(per_group, block_states // groups))
     num_blocks = -(-per_group // block)
     axis = 0 if groups == 1 else 1
-    if groups > 1:
+    if groups > 1:  # one group keeps the [S] axis: a unit group axis measured 10x slower
         prob, next_state = (x.reshape(groups, per_group, *x.shape[1:]) for x in (prob, next_state))
 
     def step(index, expected):

@@ -15,7 +15,10 @@ straight away, so drawing adds no float64 copy). Rows:
   ``policy_iteration(method="iterative")`` (BiCGSTAB evaluation) in float32 on the sparse
   layout; compile time apart (``jit(...).lower().compile()``), then the median of 3 solves;
   on GPU the host -> device transfer of the layout is timed apart, and device memory read
-  from ``memory_stats``.
+  from ``memory_stats``. XLA's CPU backend runs the solve on every core the process may use.
+- ``jaxmdp (one core)`` (CPU): the same, with the worker pinned to one core
+  (``os.sched_setaffinity``) before JAX starts: the row to compare with mdpsolver's one
+  thread.
 - ``mdpsolver`` (C++, MPI with its defaults: parIterLim 100, span criterion), one thread
   (``parallel=False``) and all cores (``parallel=True``); the Python-list model build apart.
 - QuantEcon ``DiscreteDP`` in its sparse state-action-pair form (scipy CSR Q [S A, S]): VI and
@@ -53,7 +56,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 ACTIONS, SUCCESSORS, DISCOUNT, TOL = 5, 20, 0.9, 1e-3
 CHUNK = 100_000
-LIBRARIES = ("jaxmdp", "mdpsolver", "quantecon", "pymdptoolbox", "mdpax")
+LIBRARIES = ("jaxmdp", "jaxmdp-one-core", "mdpsolver", "quantecon", "pymdptoolbox", "mdpax")
 
 
 def family(num_states: int, seed: int = 0):
@@ -132,7 +135,9 @@ def worker_reference(num_states: int, out: str) -> list[dict]:
     ]
 
 
-def worker_jaxmdp(num_states: int, reference: str | None) -> list[dict]:
+def worker_jaxmdp(num_states: int, reference: str | None, one_core: bool = False) -> list[dict]:
+    if one_core:  # before JAX starts its thread pools
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     import jax
 
     sys.path.insert(0, str(HERE))
@@ -181,7 +186,7 @@ def worker_jaxmdp(num_states: int, reference: str | None) -> list[dict]:
         stats = device.memory_stats() if device.platform != "cpu" else None
         rows.append(
             {
-                "library": "jaxmdp",
+                "library": "jaxmdp (one core)" if one_core else "jaxmdp",
                 "solver": name,
                 "dtype": str(mdp.reward.dtype),
                 "seconds": float(np.median(times)),
@@ -397,6 +402,7 @@ def worker_mdpax(num_states: int, reference: str | None) -> list[dict]:
 
 WORKERS = {
     "jaxmdp": worker_jaxmdp,
+    "jaxmdp-one-core": lambda num_states, reference: worker_jaxmdp(num_states, reference, True),
     "mdpsolver": worker_mdpsolver,
     "quantecon": worker_quantecon,
     "pymdptoolbox": worker_pymdptoolbox,
@@ -499,7 +505,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as scratch:
         for num_states in sizes:
             reference = os.path.join(scratch, f"reference-{num_states}.npy")
-            libraries = args.libraries if not on_gpu else ["jaxmdp"]
+            libraries = args.libraries if not on_gpu else ["jaxmdp"]  # peers and one core: CPU rows
             if on_gpu and num_states >= 10_000_000:
                 reference = ""  # the float64 reference does not fit next to the float32 solve
             else:

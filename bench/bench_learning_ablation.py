@@ -16,6 +16,11 @@ launches):
 - ``library stream, keys drawn per block``: the same with the block's ``fold_in`` keys
   computed before the scan (the same bits).
 - ``library stream, flat [S * A] table``: the same with the table flattened.
+- ``library stream, first-index greedy``: the same draws, but the greedy action is the first
+  maximiser (no tie-breaking over the noise), as in the plain loop.
+- ``library stream, 2 uniforms``: a step draws 2 uniforms instead of A + 2 (explore when the
+  first is below epsilon, the uniform action ``floor(A u)`` from the second), first-index
+  greedy: what the draws themselves cost (not td.q_learning's bits).
 - ``td.q_learning (metrics=none)`` and ``(metrics=full)``, with the backend's default
   ``driver.DRAW_AHEAD_STEPS`` (none: every step draws its own randomness).
 - ``td.q_learning (metrics=none), drawn N ahead``: the same with the keys and noise of N steps
@@ -52,9 +57,18 @@ from jaxmdp.td import driver  # noqa: E402
 GPU = jax.devices()[0].platform == "gpu"
 
 
-def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool, flat: bool = False):
+def library_stream(
+    env,
+    num_steps: int,
+    unroll: int,
+    keys_per_block: bool,
+    flat: bool = False,
+    exploration_draws: str = "library",
+):
     """td.q_learning's randomness and update (metrics="none") as a plain scan; ``flat``
-    keeps the table as [S * A] (rows read with dynamic_slice, the update at s A + a)."""
+    keeps the table as [S * A] (rows read with dynamic_slice, the update at s A + a);
+    ``exploration_draws`` "first_index" (greedy without tie-breaking) or "two_uniforms" (2
+    uniforms a step, first-index greedy) change the exploration (then the bits differ)."""
     params = env.default_params
     num_states = env.observation_space(params).n
     num_actions = env.action_space(params).n
@@ -62,8 +76,20 @@ def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool, flat:
     dtype = jnp.zeros(()).dtype
     epsilon = jnp.asarray(EPSILON)
 
+    num_draws = 2 if exploration_draws == "two_uniforms" else num_actions + 2
+
     def act(q_row, noise):
-        return exploration.epsilon_greedy_action(q_row, epsilon, noise)
+        if exploration_draws == "library":
+            return exploration.epsilon_greedy_action(q_row, epsilon, noise)
+        if exploration_draws == "first_index":
+            explore, uniform_action = noise[num_actions] < epsilon, jnp.argmax(noise[:num_actions])
+        else:
+            explore = noise[0] < epsilon
+            uniform_action = jnp.minimum(jnp.floor(noise[1] * num_actions), num_actions - 1)
+        return jnp.where(explore, uniform_action, jnp.argmax(q_row)).astype(jnp.int32)
+
+    def draw(key):
+        return jax.random.uniform(key, (num_draws,), dtype)
 
     def agent(key):
         key_init, key_run = jax.random.split(key)
@@ -82,12 +108,12 @@ def library_stream(env, num_steps: int, unroll: int, keys_per_block: bool, flat:
                 return q.at[state * num_actions + action].add(value, **SCATTER_HINTS)
             return q.at[state, action].add(value, **SCATTER_HINTS)
 
-        action = act(row(q, obs), exploration.noise(key_agent, num_actions, dtype))
+        action = act(row(q, obs), draw(key_agent))
 
         def step(carry, step_key):
             q, obs, action, env_state = carry
             key_env, key_noise = jax.random.split(step_key)
-            noise = exploration.noise(key_noise, num_actions, dtype)
+            noise = draw(key_noise)
             next_obs, env_state, reward, terminated, _, info = env.step(
                 key_env, env_state, action, params
             )
@@ -191,6 +217,14 @@ def main() -> None:
             (
                 "library stream, flat [S * A] table",
                 library_stream(env, num_steps, unroll, False, flat=True),
+            ),
+            (
+                "library stream, first-index greedy",
+                library_stream(env, num_steps, unroll, False, exploration_draws="first_index"),
+            ),
+            (
+                "library stream, 2 uniforms",
+                library_stream(env, num_steps, unroll, False, exploration_draws="two_uniforms"),
             ),
             (
                 "td.q_learning (metrics=none)",

@@ -76,8 +76,6 @@ def library_stream(
     dtype = jnp.zeros(()).dtype
     epsilon = jnp.asarray(EPSILON)
 
-    num_draws = 2 if exploration_draws == "two_uniforms" else num_actions + 2
-
     def act(q_row, noise):
         if exploration_draws == "library":
             return exploration.epsilon_greedy_action(q_row, epsilon, noise)
@@ -89,7 +87,9 @@ def library_stream(
         return jnp.where(explore, uniform_action, jnp.argmax(q_row)).astype(jnp.int32)
 
     def draw(key):
-        return jax.random.uniform(key, (num_draws,), dtype)
+        if exploration_draws == "two_uniforms":
+            return jax.random.uniform(key, (2,), dtype)
+        return exploration.noise(key, num_actions, dtype)
 
     def agent(key):
         key_init, key_run = jax.random.split(key)

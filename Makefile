@@ -16,9 +16,11 @@ demo: $(STAMP)
 	$(BIN)/jaxmdp demo --out demo-output
 
 # pytest exits 5 when it collects nothing; that is a failure here, as any non-zero exit is.
-# Two workers: most of the suite's time is XLA compiling on one core each. loadfile runs each
-# test file on one worker, so the tests of a file share its compiled programs and module
-# fixtures (the notebooks, the wheel, solved MDPs); a split file would compile them twice.
+# Two workers: most of the suite's time is XLA compiling on one core each (tests/conftest.py
+# adds flags that make each CPU compile cheaper; JAXMDP_TEST_DEFAULT_COMPILER=1 runs the suite
+# with the default compiler). loadfile runs each test file on one worker, so the tests of a
+# file share its compiled programs and module fixtures (the notebooks, the wheel, solved
+# MDPs); a split file would compile them twice.
 # tests/conftest.py orders the files, longest first (--no-loadscope-reorder keeps that order).
 TEST_WORKERS ?= 2
 test: $(STAMP)

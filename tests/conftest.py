@@ -1,10 +1,49 @@
-"""Test configuration: CPU only, deterministic hypothesis profile, an x64 fixture."""
+"""Test configuration: CPU only, cheaper XLA compiles, deterministic hypothesis profile, an
+x64 fixture."""
 
 import os
 import subprocess
 import sys
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+# Most of the suite's time is XLA compiling (about 3,400 small programs, 3/4 of the time of
+# test_td.py, test_solvers.py, test_bayes.py and test_linear_gaussian.py). These two CPU
+# flags make compiles far cheaper: XLA's loop emitters instead of its MLIR fusion emitters,
+# and LLVM at -O1 (make test on the 2-core machine, 2026-12-22: 1178 s with the default
+# compiler, 751 s with both). The programs are the same; the compiled code may associate float
+# sums differently, within the tolerance every test states, and bitwise comparisons compare
+# two runs under the same flags. test_wheel.py runs the installed command's envs and solve
+# with the default compiler, as users run them. JAXMDP_TEST_DEFAULT_COMPILER=1 runs the whole
+# suite so.
+FAST_COMPILE_FLAGS = ("--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=1")
+
+
+def _with_fast_compile_flags(environment) -> str:
+    """XLA_FLAGS plus FAST_COMPILE_FLAGS, if this jaxlib accepts them (XLA aborts at its first
+    use on an unknown flag, so a fresh interpreter tries them first); else XLA_FLAGS as is."""
+    flags = environment.get("XLA_FLAGS", "")
+    if all(flag in flags for flag in FAST_COMPILE_FLAGS):  # inherited (xdist workers)
+        return flags
+    candidate = " ".join([flags, *FAST_COMPILE_FLAGS]).strip()
+    probe = subprocess.run(
+        [sys.executable, "-c", "import jax.numpy as jnp; jnp.zeros(2).sum().block_until_ready()"],
+        env={**environment, "XLA_FLAGS": candidate, "JAX_PLATFORMS": "cpu"},
+        capture_output=True,
+    )
+    return candidate if probe.returncode == 0 else flags
+
+
+def without_fast_compile_flags(environment) -> dict:
+    """A copy of ``environment`` whose XLA_FLAGS lack FAST_COMPILE_FLAGS (the default
+    compiler, for subprocesses that must run as a user's would)."""
+    flags = [f for f in environment.get("XLA_FLAGS", "").split() if f not in FAST_COMPILE_FLAGS]
+    stripped = {key: value for key, value in environment.items() if key != "XLA_FLAGS"}
+    return {**stripped, "XLA_FLAGS": " ".join(flags)} if flags else stripped
+
+
+if os.environ.get("JAXMDP_TEST_DEFAULT_COMPILER") != "1":
+    os.environ["XLA_FLAGS"] = _with_fast_compile_flags(os.environ)
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

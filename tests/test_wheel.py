@@ -1,7 +1,8 @@
 """Packaging: the wheel built from the tracked files installs into a fresh venv, and the
 installed ``jaxmdp`` command works there: ``envs``, ``solve model.npz`` and ``demo --quick``
 (the demo's pictures and animation are checked here, from the wheel, not again from the
-source tree).
+source tree). ``envs`` and ``solve`` run with the default XLA compiler, as a user's do; the
+demo and the rest of the suite use cheaper-compile flags (conftest.py).
 
 Lean by design: the wheel is built without build isolation (the test venv's setuptools) and
 installed with ``--no-deps``; the fresh venv has no pip and sees the test venv's
@@ -20,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import without_fast_compile_flags
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPECTED_PICTURES = {
@@ -81,8 +83,12 @@ def installed(tmp_path_factory) -> Path:
     return venv / "bin"
 
 
-def _environment() -> dict:
+def _environment(default_compiler: bool = True) -> dict:
+    """The installed command runs as a user's would: without the source tree on PYTHONPATH,
+    and (``default_compiler``) without the suite's cheaper-compile flags (conftest.py)."""
     environment = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    if default_compiler:
+        environment = without_fast_compile_flags(environment)
     return {**environment, "JAX_PLATFORMS": "cpu"}
 
 
@@ -142,7 +148,7 @@ def test_installed_demo_quick_writes_every_picture_and_the_animation(installed, 
     completed = _run(
         [str(installed / "jaxmdp"), "demo", "--quick", "--out", str(tmp_path)],
         cwd=tmp_path,
-        env=_environment(),
+        env=_environment(default_compiler=False),  # 70 s of compiles with the default one
     )
     assert "they match the book" in completed.stdout
     assert completed.stdout.startswith("device: cpu")

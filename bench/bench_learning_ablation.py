@@ -22,10 +22,9 @@ launches):
   first is below epsilon, the uniform action ``floor(A u)`` from the second), first-index
   greedy: what the draws themselves cost (not td.q_learning's bits).
 - ``td.q_learning (metrics=none)`` and ``(metrics=full)``, with the backend's default
-  ``driver.DRAW_AHEAD_STEPS`` (none: every step draws its own randomness).
+  ``driver.DRAW_AHEAD_STEPS`` (GPU: 128 steps ahead; CPU: every step draws its own).
 - ``td.q_learning (metrics=none), drawn N ahead``: the same with the keys and noise of N steps
-  drawn in one vmapped call before those steps' scan (against the per-step row above, while
-  no backend draws ahead by default).
+  drawn in one vmapped call before those steps' scan (N = 1: every step draws its own).
 
 Usage: python bench/bench_learning_ablation.py [--quick] [--agents N] [--steps T] [--unrolls U ...]
 """
@@ -241,7 +240,7 @@ def main() -> None:
                         library_learner("q_learning", env, num_steps, unroll, "none"), ahead
                     ),
                 )
-                for ahead in (8, 32, 128)
+                for ahead in (1, 8, 32, 128)
             ],
         ]
         plain_rate = None

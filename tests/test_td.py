@@ -351,6 +351,7 @@ def test_randomness_drawn_ahead_gives_bitwise_the_same_run(monkeypatch, algorith
     env = envs.GridWorld(["S.+", "..."], max_steps_in_episode=6)
     kwargs = dict(num_steps=40, log_every=20, learning_rate=0.5, epsilon=0.5, unroll=2)
     run = functools.partial(getattr(td, algorithm), env, None, jax.random.key(8), **kwargs)
+    monkeypatch.setitem(td.driver.DRAW_AHEAD_STEPS, jax.default_backend(), 1)
     per_step = run()
     monkeypatch.setitem(td.driver.DRAW_AHEAD_STEPS, jax.default_backend(), ahead)
     assert td.driver.draws_ahead() == ahead

@@ -19,8 +19,8 @@ Randomness: step t of a run draws everything from ``jax.random.fold_in(run_key, 
 counter-based stream, so the result does not depend on ``log_every``, on the chunking, or
 on the budget (the first T steps of a longer run are the T-step run). A step-budget block can
 draw the randomness of ``DRAW_AHEAD_STEPS[backend]`` steps at a time, before their scan
-(:func:`draws_ahead`): the same bits, in fewer, wider kernels; by default every step draws
-its own.
+(:func:`draws_ahead`): the same bits, in fewer, wider kernels (on a GPU by default; on a
+CPU every step draws its own).
 
 Notation: t the global env step (0-based); s_{t-1}, a_{t-1} the state and action of the
 transition step t makes, r_t its reward, s_t the state it reaches (before any auto-reset).
@@ -43,11 +43,12 @@ from jaxmdp.pytree import pytree_dataclass
 CLOCKS = ("step", "visits")
 
 # Steps of a step-budget block whose keys and noise are drawn together, vmapped, before the
-# steps' scan, by backend (absent: 1, every step draws its own); bitwise the same stream. None
-# by default: on a 2-core CPU 8 and 128 steps ahead were slower than per-step drawing
-# (bench/RESULTS.md, learning_ablation); the GPU rows of bench_learning_ablation.py that
-# decide a GPU entry are not measured yet.
-DRAW_AHEAD_STEPS: dict[str, int] = {}
+# steps' scan, by backend (absent: 1, every step draws its own); bitwise the same stream.
+# GPU: 128 (bench_learning_ablation.py, one H100, 65536 agents, unroll 8, 2026-12-22: 0.64x
+# the plain loop per step, 0.84x / 0.86x / 0.90x drawn 8 / 32 / 128 ahead), at the cost of
+# holding 128 steps' keys and exploration noise of every agent at once. CPU: none (on 2 cores,
+# 8 and 128 ahead were slower than per-step drawing).
+DRAW_AHEAD_STEPS: dict[str, int] = {"gpu": 128}
 
 
 # -- results ----------------------------------------------------------------------------

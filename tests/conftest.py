@@ -11,9 +11,10 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # test_td.py, test_solvers.py, test_bayes.py and test_linear_gaussian.py). These two CPU
 # flags make compiles far cheaper: XLA's loop emitters instead of its MLIR fusion emitters,
 # and LLVM at -O1 (make test on the 2-core machine, 2026-12-22: 1178 s with the default
-# compiler, 751 s with both). The programs are the same; the compiled code may associate float
-# sums differently, within the tolerance every test states, and bitwise comparisons compare
-# two runs under the same flags. test_wheel.py runs the installed command's envs and solve
+# compiler; 971 s with the first flag alone; 751-893 s in three runs with both, the machine's
+# noise). The programs are the same; the compiled code may associate float sums differently,
+# within the tolerance every test states, and bitwise comparisons compare two runs under the
+# same flags. test_wheel.py runs the installed command's envs and solve
 # with the default compiler, as users run them. JAXMDP_TEST_DEFAULT_COMPILER=1 runs the whole
 # suite so.
 FAST_COMPILE_FLAGS = ("--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=1")

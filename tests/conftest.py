@@ -11,7 +11,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # test_td.py, test_solvers.py, test_bayes.py and test_linear_gaussian.py). These two CPU
 # flags make compiles far cheaper: XLA's loop emitters instead of its MLIR fusion emitters,
 # and LLVM at -O1 (make test on the 2-core machine, 2026-12-22: 1178 s with the default
-# compiler; 971 s with the first flag alone; 751-893 s in three runs with both, the machine's
+# compiler; 971 s with the first flag alone; 748-893 s in five runs with both, the machine's
 # noise). The programs are the same; the compiled code may associate float sums differently,
 # within the tolerance every test states, and bitwise comparisons compare two runs under the
 # same flags. test_wheel.py runs the installed command's envs and solve
@@ -24,7 +24,7 @@ def _with_fast_compile_flags(environment) -> str:
     """XLA_FLAGS plus FAST_COMPILE_FLAGS, if this jaxlib accepts them (XLA aborts at its first
     use on an unknown flag, so a fresh interpreter tries them first); else XLA_FLAGS as is."""
     flags = environment.get("XLA_FLAGS", "")
-    if all(flag in flags for flag in FAST_COMPILE_FLAGS):  # inherited (xdist workers)
+    if set(FAST_COMPILE_FLAGS) <= set(flags.split()):  # inherited (xdist workers)
         return flags
     candidate = " ".join([flags, *FAST_COMPILE_FLAGS]).strip()
     probe = subprocess.run(

@@ -148,7 +148,7 @@ def test_installed_demo_quick_writes_every_picture_and_the_animation(installed, 
     completed = _run(
         [str(installed / "jaxmdp"), "demo", "--quick", "--out", str(tmp_path)],
         cwd=tmp_path,
-        env=_environment(default_compiler=False),  # 70 s of compiles with the default one
+        env=_environment(default_compiler=False),  # about 70 s with the default compiler
     )
     assert "they match the book" in completed.stdout
     assert completed.stdout.startswith("device: cpu")

@@ -97,7 +97,12 @@ def _stopping_threshold(discount: jax.Array, tol: jax.Array) -> jax.Array:
 
 def _precision_floor(values: jax.Array) -> jax.Array:
     """The smallest successive difference the dtype can resolve for these values."""
-    return 16.0 * jnp.finfo(values.dtype).eps * jnp.maximum(1.0, jnp.max(jnp.abs(values)))
+    return _floor_at(jnp.max(jnp.abs(values)))
+
+
+def _floor_at(largest: jax.Array) -> jax.Array:
+    """:func:`_precision_floor` of values whose largest magnitude is ``largest``."""
+    return 16.0 * jnp.finfo(largest.dtype).eps * jnp.maximum(1.0, largest)
 
 
 @pytree_dataclass
@@ -107,30 +112,50 @@ class _Progress:
     With D = T V - V (0 on terminal states, which are zero-reward absorbing states) and
     discount < 1, MacQueen's bounds (Puterman 6.6.3) hold for any V:
         T V + gamma / (1 - gamma) min D <= V* <= T V + gamma / (1 - gamma) max D,
-    so T V + ``shift`` with shift = gamma / (1 - gamma) (max D + min D) / 2 is within
+    so T V + :meth:`shift` with shift = gamma / (1 - gamma) (max D + min D) / 2 is within
     gamma / (1 - gamma) span(D) / 2 of V*.
+
+    A loop carries only the three reductions of its last backup (max D, min D and max |T V|,
+    the scale of the precision floor) and derives span, sup and shift where it tests them: a
+    sweep then ends in its reductions, with no scalar arithmetic of its own and no reduction
+    in the loop's condition (value iteration on a GPU: 4 kernels per iteration instead of 8;
+    bench/bench_solve_latency.py).
     """
 
-    span: jax.Array
-    sup: jax.Array
-    shift: jax.Array
+    highest: jax.Array
+    lowest: jax.Array
+    largest: jax.Array
 
     @classmethod
     def of(cls, mdp: MDP, new: jax.Array, values: jax.Array) -> _Progress:
         difference = jnp.where(mdp.terminal, 0.0, new - values)
-        discounted = mdp.discount < 1.0
-        ratio = mdp.discount / jnp.where(discounted, 1.0 - mdp.discount, 1.0)
-        highest, lowest = jnp.max(difference), jnp.min(difference)
         return cls(
-            span=highest - lowest,
-            sup=jnp.maximum(highest, -lowest),  # max |D|, without a third pass over D
-            shift=jnp.where(discounted, ratio * (highest + lowest) / 2, 0.0),
+            highest=jnp.max(difference),
+            lowest=jnp.min(difference),
+            largest=jnp.max(jnp.abs(new)),
         )
 
     @classmethod
     def start(cls, dtype) -> _Progress:
+        """Before any backup: span and sup are infinite, so no rule holds."""
         infinity = jnp.asarray(jnp.inf, dtype)
-        return cls(span=infinity, sup=infinity, shift=jnp.zeros((), dtype))
+        return cls(highest=infinity, lowest=-infinity, largest=jnp.zeros((), dtype))
+
+    @property
+    def span(self) -> jax.Array:
+        return self.highest - self.lowest
+
+    @property
+    def sup(self) -> jax.Array:
+        """max |D|, without a third pass over D."""
+        return jnp.maximum(self.highest, -self.lowest)
+
+    def shift(self, discount: jax.Array) -> jax.Array:
+        """The MacQueen midpoint's shift (0 with discount 1; read only once the span rule
+        holds, so never at :meth:`start`, whose infinite bounds have no midpoint)."""
+        discounted = discount < 1.0
+        ratio = discount / jnp.where(discounted, 1.0 - discount, 1.0)
+        return jnp.where(discounted, ratio * (self.highest + self.lowest) / 2, 0.0)
 
 
 def _span_met(mdp: MDP, progress: _Progress, tol) -> jax.Array:
@@ -143,10 +168,10 @@ def _sup_met(mdp: MDP, progress: _Progress, tol, floor=0.0) -> jax.Array:
     return progress.sup <= jnp.maximum(_stopping_threshold(mdp.discount, tol), floor)
 
 
-def _keep_going(mdp, progress, tol, backed_up, iteration, max_iterations) -> jax.Array:
+def _keep_going(mdp, progress, tol, iteration, max_iterations) -> jax.Array:
     """Until the span rule or the sup rule holds, the sup rule relaxed to the precision floor
     of the dtype (float32 with gamma near 1 cannot resolve tiny thresholds)."""
-    floor = _precision_floor(backed_up)
+    floor = _floor_at(progress.largest)
     done = _span_met(mdp, progress, tol) | _sup_met(mdp, progress, tol, floor)
     return ~done & (iteration < max_iterations)
 
@@ -157,7 +182,7 @@ def _greedy_solution(mdp, backed_up, iterations, progress, tol, midpoint=True) -
     itself. ``converged`` is True only when the returned values are within tol of V*: without
     the midpoint shift that takes the sup rule; the span rule alone bounds only the midpoint."""
     span_met = _span_met(mdp, progress, tol) & midpoint
-    values = backed_up + jnp.where(span_met, progress.shift, 0.0)
+    values = backed_up + jnp.where(span_met, progress.shift(mdp.discount), 0.0)
     values = jnp.where(mdp.terminal, 0.0, values)
     q = bellman.q_values(mdp, values)
     return Solution(
@@ -275,8 +300,8 @@ def _value_iteration(
         return _greedy_solution(mdp, values, num_iterations, progress, tol, midpoint=False)
 
     def keep_going(carry):
-        values, progress, iteration = carry
-        return _keep_going(mdp, progress, tol, values, iteration, max_iterations)
+        _, progress, iteration = carry
+        return _keep_going(mdp, progress, tol, iteration, max_iterations)
 
     def body(carry):
         values, _, iteration = carry
@@ -767,8 +792,8 @@ def _modified_policy_iteration(
         return jax.lax.while_loop(keep_evaluating, sweep, (backed_up, infinity, 0))[0]
 
     def keep_going(carry):
-        _, backed_up, _, progress, iteration = carry
-        return _keep_going(mdp, progress, tol, backed_up, iteration, max_iterations)
+        *_, progress, iteration = carry
+        return _keep_going(mdp, progress, tol, iteration, max_iterations)
 
     def body(carry):
         _, backed_up, policy, _, iteration = carry

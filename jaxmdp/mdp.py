@@ -20,7 +20,7 @@ the first offending index. Under ``jit``/``vmap`` (traced inputs) nothing is che
 from __future__ import annotations
 
 import dataclasses
-import math
+import functools
 from typing import Any
 
 import jax
@@ -224,57 +224,76 @@ class DenseTransition:
         _check_probabilities("transition", prob)
 
 
-#: Entries of ``[S, A, K]`` per block of the sparse ``expect`` on CPU, where XLA gathers
-#: ``values[next_state]`` into a buffer before the row sums: blocks of states keep that
-#: buffer at 8 MiB (float32) instead of 4 bytes per entry (381 MiB at S = 10^6, A = 5,
-#: K = 20), at the same speed (2-core CPU, S = 10^5 and 10^6). GPUs fuse the gather into
-#: the sums and run the unblocked form.
-EXPECT_BLOCK_ENTRIES = 2**21
+#: Successor columns the CPU ``expect`` sums in one pass; past this many (compile time grows
+#: with them) a loop adds up chunks of this many.
+CPU_SUCCESSOR_CHUNK = 64
 
 
-def _gathered_sums(
+def _reduced_gathers(
     prob: jax.Array, next_state: jax.Array, values: jax.Array, dtype: Any
 ) -> jax.Array:
     """prob, next_state [S, ..., K], values [S] -> [S, ...]: sum_k prob values[next_state]."""
     return jnp.sum(prob.astype(dtype) * values[next_state], axis=-1)
 
 
-def _shard_groups(num_states: int) -> int:
-    """How many equal groups of states the CPU ``expect`` walks side by side: gcd(S, lcm(1, ...,
-    D)) for D CPU devices (1 on one device), which every mesh size d <= D dividing S divides.
-    A mesh of d CPU devices along S (``placement.shard``) then holds whole groups and GSPMD
-    runs each device's blocks on its own rows; one loop over blocks of the [S] axis made
-    it all-gather the whole layout onto every device (value iteration on 2 forced devices,
-    S = 10^5: 334 MiB of compiled scratch instead of 12 MiB). Walking groups costs 1.4-1.9x
-    per unsharded ``expect`` in such a process (2-core CPU); one device walks one group."""
-    return math.gcd(num_states, math.lcm(*range(1, len(jax.devices("cpu")) + 1)))
-
-
-def _blocked_gathered_sums(
-    prob: jax.Array, next_state: jax.Array, values: jax.Array, dtype: Any, block_states: int
+def _column_gathers(
+    prob: jax.Array, next_state: jax.Array, values: jax.Array, dtype: Any
 ) -> jax.Array:
-    """:func:`_gathered_sums` in blocks of about ``block_states`` states (the last block ends
-    at S, overlapping the one before it: every row is computed the same way, once or twice).
-    With G = :func:`_shard_groups` > 1 the states are G equal groups [G, S / G, ...] and each
-    step sums the same slice of every group."""
-    num_states = prob.shape[0]
-    groups = _shard_groups(num_states)
-    per_group = num_states // groups
-    block = max(1, min(per_group, block_states // groups))
-    num_blocks = -(-per_group // block)
-    axis = 0 if groups == 1 else 1
-    if groups > 1:  # one group keeps the [S] axis: a unit group axis measured 10x slower
-        prob, next_state = (x.reshape(groups, per_group, *x.shape[1:]) for x in (prob, next_state))
+    """:func:`_reduced_gathers` as an elementwise sum over k, in order, of the gathered
+    columns (``CPU_SUCCESSOR_CHUNK`` at a time). Indices are taken as in range, which
+    construction checks: no clamping or wrapping, so XLA keeps no normalised copy of them."""
 
-    def step(index, expected):
-        start = jnp.minimum(index * block, per_group - block)
-        rows = [jax.lax.dynamic_slice_in_dim(x, start, block, axis) for x in (prob, next_state)]
-        return jax.lax.dynamic_update_slice_in_dim(
-            expected, _gathered_sums(*rows, values, dtype), start, axis
-        )
+    def columns(start: Any, count: int) -> jax.Array:
+        terms = []
+        for offset in range(count):
+            column_prob, column_next = (
+                jax.lax.dynamic_index_in_dim(x, start + offset, -1, keepdims=False)
+                for x in (prob, next_state)
+            )
+            gathered = values.at[column_next].get(
+                mode="promise_in_bounds", wrap_negative_indices=False
+            )
+            terms.append(column_prob.astype(dtype) * gathered)
+        return functools.reduce(jnp.add, terms)
 
-    expected = jax.lax.fori_loop(0, num_blocks, step, jnp.zeros(prob.shape[:-1], dtype))
-    return expected.reshape(num_states, *expected.shape[axis + 1 :])
+    num_successors = prob.shape[-1]
+    chunk = CPU_SUCCESSOR_CHUNK
+    if num_successors <= chunk:
+        return columns(0, num_successors)
+    full, rest = divmod(num_successors, chunk)
+    expected = jax.lax.fori_loop(
+        0,
+        full,
+        lambda index, total: total + columns(index * chunk, chunk),
+        jnp.zeros(prob.shape[:-1], dtype),
+    )
+    return expected + columns(full * chunk, rest) if rest else expected
+
+
+def _cpu_gathers(
+    prob: jax.Array, next_state: jax.Array, values: jax.Array, dtype: Any
+) -> jax.Array:
+    """:func:`_column_gathers`, its [S, ...] result materialised.
+
+    XLA's CPU backend does not fuse a gather into a reduction over the last axis: the
+    reduced form gathers all S A K values into a buffer first (on 2 cores, S = 10^5, A = 5,
+    K = 20: 30 ms per ``expect``). The column sums are one loop fusion with no buffer (11 ms)
+    as long as one consumer reads them; fused into a solver's sweep, where the backup feeds
+    both the new values and their difference from the old, XLA instead materialised every
+    gathered column. A conditional ends the fusion: its predicate (True, through an
+    optimization barrier, so XLA cannot fold it) always takes the column sums, and its
+    consumers read their result. In solvers (same process, bench/bench_scale.py's family):
+    value iteration 318 -> 134 ms at S = 10^5 and 9.4 -> 6.5 s at S = 10^6; modified policy
+    iteration 353 -> 202 ms; the other branch never runs.
+    """
+    return jax.lax.cond(
+        jax.lax.optimization_barrier(jnp.asarray(True)),
+        lambda *args: _column_gathers(*args, dtype),
+        lambda prob, *_: jnp.zeros(prob.shape[:-1], dtype),
+        prob,
+        next_state,
+        values,
+    )
 
 
 @pytree_dataclass
@@ -286,8 +305,8 @@ class SparseTransition:
 
     Memory layout (measured in bench/bench_scale.py, 2-core CPU, S = 10^5, A = 5, K = 20):
     [S, A, K] with K innermost (one contiguous row per pair) is the fastest order for
-    ``expect`` (a gather, a multiply and a row sum; on CPU in blocks of states,
-    ``EXPECT_BLOCK_ENTRIES``); [S, K, A] was 1.3x and [K, S, A] 5x slower. int32 indices
+    ``expect`` (a gather, a multiply and a row sum; on CPU a sum of K gathered columns,
+    ``CPU_SUCCESSOR_CHUNK``); [S, K, A] was 1.3x and [K, S, A] 5x slower. int32 indices
     (half the bytes of int64). ``push`` is a segment sum over the flattened successors (1.5x
     faster than ``.at[].add`` on the [S, A, K] array; sorting the successors first for
     ``indices_are_sorted`` was 4x slower).
@@ -322,17 +341,13 @@ class SparseTransition:
             # 5x slower per entry with the unit axis than on the squeezed [S, K] arrays.
             prob, next_state = prob[..., 0, :], next_state[..., 0, :]
         dtype = jnp.promote_types(prob.dtype, values.dtype)
-        if values.ndim == 1 and prob.size > 2 * EXPECT_BLOCK_ENTRIES:
-            block_states = max(1, EXPECT_BLOCK_ENTRIES // (prob.size // prob.shape[0]))
-            expected = jax.lax.platform_dependent(
-                prob,
-                next_state,
-                values,
-                cpu=lambda *args: _blocked_gathered_sums(*args, dtype, block_states),
-                default=lambda *args: _gathered_sums(*args, dtype),
-            )
-        else:
-            expected = _gathered_sums(prob, next_state, values, dtype)
+        expected = jax.lax.platform_dependent(
+            prob,
+            next_state,
+            values,
+            cpu=lambda *args: _cpu_gathers(*args, dtype),
+            default=lambda *args: _reduced_gathers(*args, dtype),  # GPUs fuse the gather
+        )
         return expected[..., None] if one_action else expected
 
     def push(self, weights: jax.Array) -> jax.Array:

@@ -130,36 +130,39 @@ def test_push_is_a_segment_sum_equal_to_the_dense_push(x64):
     )
 
 
-def test_blocked_cpu_expect_equals_the_one_pass_expect(monkeypatch, x64):
-    """Blocks of 7 states (the last one overlapping) over S = 60 equal the one-pass sums to
-    rounding (XLA may order a row's sum differently), for the [S, A, K] layout, a restricted
-    [S, 1, K] chain and bfloat16 storage, under vmap and grad; the compiled scratch is a
-    block's, not the [S, A, K] gather's."""
+def test_cpu_column_expect_equals_the_reduced_expect(monkeypatch, x64):
+    """The CPU ``expect`` (K gathered columns summed elementwise, in chunks past
+    ``CPU_SUCCESSOR_CHUNK``) equals ``sum(prob * values[next_state], -1)`` to rounding, for the
+    [S, A, K] layout, a restricted [S, 1, K] chain and bfloat16 storage, under vmap and grad,
+    with one chunk and with chunks of 7 columns (20 = 7 + 7 + 6); value iteration's compiled
+    scratch holds no [S, A, K] gather."""
     sparse, _ = sparse_and_dense()
     transition = sparse.transition
     values = jnp.asarray(np.random.default_rng(2).normal(size=60))
-    chain = transition.restrict(jnp.arange(60) % 5)
-    rounded = transition.with_probability_dtype(jnp.bfloat16)
     batch = jnp.stack([values, -values])
+    layouts = {
+        "sparse": transition,
+        "chain": transition.restrict(jnp.arange(60) % 5),
+        "bfloat16": transition.with_probability_dtype(jnp.bfloat16),
+    }
 
-    def outputs(layout):
-        grad = jax.grad(lambda v: jnp.sum(jnp.sin(layout.expect(v))))(values)
-        return layout.expect(values), grad, jax.vmap(layout.expect)(batch)
+    def reduced(layout, v):
+        prob = layout.prob.astype(v.dtype)
+        return jnp.sum(prob * v[layout.next_state], axis=-1)
 
-    def temp_bytes(layout):
-        compiled = jax.jit(layout.expect).lower(values).compile()
-        return compiled.memory_analysis().temp_size_in_bytes
+    def outputs(expect):
+        grad = jax.grad(lambda v: jnp.sum(jnp.sin(expect(v))))(values)
+        return expect(values), grad, jax.vmap(expect)(batch)
 
-    layouts = {"sparse": (transition, 5 * 20), "chain": (chain, 20), "bfloat16": (rounded, 100)}
-    one_pass = {name: outputs(layout) for name, (layout, _) in layouts.items()}
-    one_pass_temp = temp_bytes(transition)
-    for name, (layout, entries_per_state) in layouts.items():
-        monkeypatch.setattr(mdp_module, "EXPECT_BLOCK_ENTRIES", 7 * entries_per_state)
-        for blocked, expected in zip(outputs(layout), one_pass[name], strict=True):
-            np.testing.assert_allclose(blocked, expected, rtol=0, atol=1e-14, err_msg=name)
-        if name == "sparse":
-            gathered_bytes = 60 * entries_per_state * 8
-            assert one_pass_temp >= gathered_bytes > 4 * temp_bytes(transition)
+    for chunk in (mdp_module.CPU_SUCCESSOR_CHUNK, 7):
+        monkeypatch.setattr(mdp_module, "CPU_SUCCESSOR_CHUNK", chunk)
+        for name, layout in layouts.items():
+            expected = outputs(lambda v, layout=layout: reduced(layout, v))
+            for got, want in zip(outputs(layout.expect), expected, strict=True):
+                np.testing.assert_allclose(got, want, rtol=0, atol=1e-13, err_msg=name)
+    compiled = jax.jit(lambda m: jaxmdp.value_iteration(m, tol=1e-9)).lower(sparse).compile()
+    gathered_bytes = 60 * 5 * 20 * 8
+    assert compiled.memory_analysis().temp_size_in_bytes < gathered_bytes
 
 
 def test_policy_iteration_on_a_hundred_thousand_state_sparse_mdp_takes_seconds(x64):

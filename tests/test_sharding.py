@@ -59,16 +59,16 @@ import test_sharding as case
 import jaxmdp.mdp as mdp_module
 
 mdp = jaxmdp.MDP.from_sparse(*case.family())
-one_pass_entries = mdp_module.EXPECT_BLOCK_ENTRIES
+one_chunk = mdp_module.CPU_SUCCESSOR_CHUNK
 results = {{}}
 for devices in (2, 4):
     mesh = Mesh(np.asarray(jax.devices()[:devices]), ("states",))
     sharded = placement.shard(mdp, mesh)
     assert len(sharded.transition.prob.sharding.device_set) == devices
     assert sharded.transition.prob.addressable_shards[0].data.shape[0] == case.NUM_STATES // devices
-    for path, block_entries in [("one-pass", one_pass_entries), ("blocked", 7 * 100)]:
-        # "blocked": the CPU expect's loop over blocks of states, forced at this small S
-        mdp_module.EXPECT_BLOCK_ENTRIES = block_entries
+    for path, chunk in [("one-pass", one_chunk), ("chunked", 7)]:
+        # "chunked": the CPU expect's loop over chunks of successor columns (K = 20)
+        mdp_module.CPU_SUCCESSOR_CHUNK = chunk
         jax.clear_caches()  # the solvers' jits were traced with the other form
         for name, value in case.solve_all(sharded).items():
             results[f"{{devices}}/{{path}}/{{name}}"] = value
@@ -90,7 +90,7 @@ def test_sharded_solves_on_two_and_four_devices_equal_one_device(tmp_path):
     with enable_x64():
         single = solve_all(jaxmdp.MDP.from_sparse(*family()))
     for devices in (2, 4):
-        for path in ("one-pass", "blocked"):
+        for path in ("one-pass", "chunked"):
             for name, value in single.items():
                 key = f"{devices}/{path}/{name}"
                 np.testing.assert_allclose(sharded[key], value, rtol=1e-10, atol=1e-10, err_msg=key)

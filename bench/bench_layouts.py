@@ -5,8 +5,7 @@ ValueIteration, by jaxmdp on the structured layout and by jaxmdp on the sparse l
 
 Grid rows: open GridWorld-Open-{n} grids (float32), seconds per sweep of ``num_iterations``
 sweeps plus the final greedy extraction, same start values; both results are compared.
-``value_iteration`` runs with unroll 1 and 8 and with ``sweeps_per_pass`` 2, 4 and 8 (on a GPU
-one kernel per pass on these open grids, jaxmdp.grid_kernel). A row times the sweeps
+``value_iteration`` runs with unroll 1 and 8. A row times the sweeps
 value_iteration made before the grid layout had its own optimality operator
 (bellman.optimality_backup on [S, A], no greedy extraction: a lower bound on the old path's
 time), and a last one a measured memory floor: ``v = 0.5 v + r`` on [S] arrays (12 bytes a
@@ -29,7 +28,6 @@ import functools
 import os
 import sys
 import time
-import traceback
 from pathlib import Path
 
 import jax
@@ -40,11 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import device_name, markdown_table, time_compiled, write_result  # noqa: E402
 
 import jaxmdp  # noqa: E402
-from jaxmdp import envs, grid_kernel  # noqa: E402
-
-#: Sweeps per pass timed on the grid (``value_iteration(sweeps_per_pass=...)``; on a GPU the
-#: open grids run each pass in one kernel, jaxmdp.grid_kernel).
-PASS_LENGTHS = (2, 4, 8)
+from jaxmdp import envs  # noqa: E402
 
 
 # -- the anchor: the grid env's operator before the grid layout (envs/gridworld.py @ dcbab48) --
@@ -124,13 +118,9 @@ def bench_grid(sizes, sweeps: int) -> list[dict]:
         mdp = env.to_mdp(params)  # layout="auto": the grid layout at this size
         assert isinstance(mdp.transition, jaxmdp.GridTransition)
 
-        def solve(mdp, start, unroll=1, sweeps_per_pass=1):
+        def solve(mdp, start, unroll=1):
             solution = jaxmdp.value_iteration(
-                mdp,
-                num_iterations=sweeps,
-                initial_values=start,
-                unroll=unroll,
-                sweeps_per_pass=sweeps_per_pass,
+                mdp, num_iterations=sweeps, initial_values=start, unroll=unroll
             )
             return solution.values, solution.policy, solution.residual
 
@@ -157,28 +147,15 @@ def bench_grid(sizes, sweeps: int) -> list[dict]:
 
         flat_start = jnp.zeros(env.num_states, jnp.float32)
         variants = [
-            ("jaxmdp.value_iteration, grid layout", functools.partial(solve)),
+            ("jaxmdp.value_iteration, grid layout", solve),
             ("jaxmdp.value_iteration(unroll=8), grid layout", functools.partial(solve, unroll=8)),
+            ("generic bellman.optimality_backup sweeps, grid layout", generic),
         ]
-        for per_pass in PASS_LENGTHS:
-            fused = grid_kernel.supports(mdp.transition, per_pass, jnp.float32)
-            variants.append(
-                (
-                    f"jaxmdp.value_iteration(sweeps_per_pass={per_pass}), grid layout"
-                    + (" (fused kernel on GPU)" if fused else ""),
-                    functools.partial(solve, sweeps_per_pass=per_pass),
-                )
-            )
-        variants.append(("generic bellman.optimality_backup sweeps, grid layout", generic))
         timings = {}
         differences = {}
         for name, function in variants:
-            try:
-                timings[name] = time_compiled(function, mdp, flat_start, repeats=5)
-            except Exception:  # a kernel that does not compile here: say so, go on
-                print(f"{name}:\n{traceback.format_exc()[-3000:]}", file=sys.stderr)
-                continue
-            if name != variants[-1][0]:
+            timings[name] = time_compiled(function, mdp, flat_start, repeats=5)
+            if function is not generic:
                 values = np.asarray(env.grid_values(function(mdp, flat_start)[0]))
                 differences[name] = float(np.nanmax(np.abs(values - old_values)))
         addend = jnp.ones(env.num_states, jnp.float32)
@@ -311,92 +288,14 @@ def bench_mdpax(lives, discount: float, tol: float, sweeps: int) -> list[dict]:
     return rows
 
 
-def bench_kernel_configs(sizes, sweeps: int) -> list[dict]:
-    """The fused pass (jaxmdp.grid_kernel) at each window shape and warp count: seconds per
-    sweep of ``value_iteration(num_iterations=sweeps, sweeps_per_pass=k)`` on open grids."""
-    rows = []
-    default = (grid_kernel.WINDOW, grid_kernel.NUM_WARPS)
-    for size in sizes:
-        env = envs.make(f"GridWorld-Open-{size}")
-        mdp = env.to_mdp(env.default_params)
-        start = jnp.zeros(env.num_states, jnp.float32)
-        for window, warps in KERNEL_CONFIGS:
-            grid_kernel.WINDOW, grid_kernel.NUM_WARPS = window, warps
-            for per_pass in (2, 4):
-                jax.clear_caches()  # the kernel reads WINDOW and NUM_WARPS when traced
-
-                def solve(mdp, start, per_pass=per_pass):
-                    solution = jaxmdp.value_iteration(
-                        mdp, num_iterations=sweeps, initial_values=start, sweeps_per_pass=per_pass
-                    )
-                    return solution.values
-
-                try:
-                    timing = time_compiled(solve, mdp, start, repeats=5)
-                except Exception:
-                    print(f"{window} {warps}:\n{traceback.format_exc()[-3000:]}", file=sys.stderr)
-                    continue
-                rows.append(
-                    {
-                        "bench": "grid_kernel_config",
-                        "states": env.num_states,
-                        "window": list(window),
-                        "num_warps": warps,
-                        "sweeps_per_pass": per_pass,
-                        "sweeps": sweeps,
-                        "compile_s": timing["compile_s"],
-                        "seconds_per_sweep": timing["seconds"] / sweeps,
-                    }
-                )
-                print(rows[-1], flush=True)
-    grid_kernel.WINDOW, grid_kernel.NUM_WARPS = default
-    jax.clear_caches()
-    return rows
-
-
-#: (window, warps) tried by --kernel-configs.
-KERNEL_CONFIGS = (
-    ((32, 128), 4),
-    ((32, 128), 8),
-    ((32, 128), 16),
-    ((16, 128), 4),
-    ((16, 128), 8),
-    ((16, 64), 4),
-    ((8, 128), 4),
-    ((64, 128), 16),
-)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="CPU sizes")
     parser.add_argument("--out", help="also write the JSON to this directory")
     parser.add_argument("--grid-only", action="store_true", help="skip the mdpax rows")
-    parser.add_argument(
-        "--kernel-configs", action="store_true", help="only time the fused pass's window shapes"
-    )
     args = parser.parse_args()
     if args.out:
         os.environ["OUT"] = args.out
-    if args.kernel_configs:
-        rows = bench_kernel_configs((1000, 3000), sweeps=200)
-        table = markdown_table(
-            ["states", "window", "warps", "sweeps per pass", "s / sweep", "compile s"],
-            [
-                [
-                    r["states"],
-                    "x".join(map(str, r["window"])),
-                    r["num_warps"],
-                    r["sweeps_per_pass"],
-                    r["seconds_per_sweep"],
-                    r["compile_s"],
-                ]
-                for r in rows
-            ],
-        )
-        print(table)
-        write_result("layouts_kernel_configs", rows, table)
-        return
     grid_sizes = (300, 1000) if args.quick else (1000, 3000)
     grid_rows = bench_grid(grid_sizes, sweeps=20 if args.quick else 200)
     lives, discount = ((2, 3), 0.9) if args.quick else ((2, 3, 4, 5), 0.9)

@@ -28,7 +28,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmdp import grid_kernel
 from jaxmdp.mdp import InvalidMDPError, _check_probabilities, check_dense_size, float_dtype
 
 # Row and column offsets of the four compass moves and staying put (the grid-world moves).
@@ -172,7 +171,8 @@ class GridTransition:
           ``backup(values [S]) -> [S]``; equal to the generic backup within float rounding
           (the same operations per element; XLA may fuse them differently).
         """
-        reward_grid, terminal_grid = self._action_major(reward, terminal, action_mask)
+        reward_grid = self.to_grid(jnp.moveaxis(jnp.where(action_mask, reward, -jnp.inf), -1, 0))
+        terminal_grid = self.to_grid(terminal, fill=True)
 
         def backup(values: jax.Array) -> jax.Array:
             grid = self.to_grid(jnp.where(terminal, 0.0, values))
@@ -182,46 +182,6 @@ class GridTransition:
             return self.to_states(jnp.where(terminal_grid, 0.0, best))
 
         return backup
-
-    def _action_major(self, reward, terminal, action_mask) -> tuple[jax.Array, jax.Array]:
-        """[S, A] rewards (-inf where unavailable) as [A, R, C] grids; [S] terminal as [R, C]."""
-        reward_grid = self.to_grid(jnp.moveaxis(jnp.where(action_mask, reward, -jnp.inf), -1, 0))
-        return reward_grid, self.to_grid(terminal, fill=True)
-
-    def fused_optimality_sweeps(
-        self,
-        reward: jax.Array,
-        discount: jax.Array,
-        terminal: jax.Array,
-        action_mask: jax.Array,
-        sweeps: int,
-        interpret: bool = False,
-    ) -> Callable[[jax.Array], tuple[jax.Array, tuple[jax.Array, ...]]] | None:
-        """``sweeps`` optimality backups in one GPU kernel (:mod:`jaxmdp.grid_kernel`), or None
-        where the kernel does not take this layout (then the solver sweeps with XLA).
-
-        Returns:
-          ``run(values [S]) -> (V_k [S], (max D, min D, max |V_k|))`` with D = V_k - V_(k-1),
-          0 on terminal states; equal to k calls of :meth:`optimality_operator` within float
-          rounding. It runs on NVIDIA GPUs (``interpret=True``: anywhere, slowly).
-        """
-        if not grid_kernel.supports(self, sweeps, reward.dtype):
-            return None
-        reward_grid, terminal_grid = self._action_major(reward, terminal, action_mask)
-
-        def run(values: jax.Array) -> tuple[jax.Array, tuple[jax.Array, ...]]:
-            new, *statistics = grid_kernel.optimality_sweeps(
-                self,
-                reward_grid,
-                terminal_grid,
-                discount,
-                self.to_grid(values),
-                sweeps,
-                interpret=interpret,
-            )
-            return self.to_states(new), tuple(statistics)
-
-        return run
 
     # -- the layout operations -------------------------------------------------------------
     @jax.jit

@@ -205,7 +205,6 @@ def value_iteration(
     unroll: int = 1,
     progress_every: int | None = None,
     check_every: int = 1,
-    sweeps_per_pass: int = 1,
 ) -> Solution:
     """Value iteration V_{k+1} = T V_k from V_0 = 0 (or ``initial_values``).
 
@@ -243,14 +242,6 @@ def value_iteration(
         ``check_every - 1`` sweeps computed and discarded at the end and a compile that
         grows with it; meant for small MDPs on an accelerator, where a sweep costs less
         than the loop (bench/bench_solvers.py measures 1 against 8).
-      sweeps_per_pass: sweeps between stopping tests (static). The rules are tested on the
-        last sweep of each pass, so the solve stops at the first multiple of this many sweeps
-        where they hold: the same guarantee as 1, up to ``sweeps_per_pass - 1`` more sweeps
-        (values as close to V* or closer, not bitwise those of 1), and ``iterations`` a
-        multiple of it. On a GPU the open grid layouts do a pass in one kernel
-        (:mod:`jaxmdp.grid_kernel`: one read and write of device memory per pass instead of
-        per sweep); elsewhere a pass is that many ordinary sweeps. ``check_every`` then counts
-        passes. With ``num_iterations`` (a multiple of it or not) the sweeps are the same.
 
     Returns:
       A :class:`Solution`.
@@ -260,7 +251,6 @@ def value_iteration(
     if initial_values is None:
         initial_values = jnp.zeros_like(mdp.initial)
     check_every = _check_sweeps_per_check(check_every)
-    sweeps_per_pass = _check_sweeps_per_check(sweeps_per_pass, "sweeps_per_pass")
     solution = _value_iteration(
         mdp,
         tol,
@@ -270,65 +260,20 @@ def value_iteration(
         unroll,
         progress_every,
         check_every,
-        sweeps_per_pass,
     )
     if num_iterations is not None:  # fixed sweeps: differentiable by unrolling the loop
         return solution
     return implicit.attach_solution(mdp, solution)  # gradients through V* = T_greedy V*
 
 
-def _check_sweeps_per_check(value: int, name: str = "check_every") -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} is {value!r}, expected a positive int")
-    return value
-
-
-#: The platforms whose open-grid passes run :mod:`jaxmdp.grid_kernel` (its Triton kernel).
-FUSED_GRID_PLATFORMS = ("cuda",)
-
-
-def _optimality_pass(mdp: MDP, backup, sweeps: int):
-    """``run(values) -> (V_k, _Progress of the last sweep)`` for k = ``sweeps`` backups: one
-    kernel where the layout has one for this platform (the open grids on a GPU), else k
-    calls of ``backup``."""
-
-    def ordinary(values):
-        if sweeps == 1:
-            new = backup(values)
-            return new, _Progress.of(mdp, new, values)
-        # A loop, not k backups in one body: on XLA's CPU backend two open-grid backups in one
-        # computation ran 12x slower per sweep than one (2 cores, 10^6 states).
-        previous, new = jax.lax.fori_loop(
-            0, sweeps, lambda _, pair: (pair[1], backup(pair[1])), (values, values)
-        )
-        return new, _Progress.of(mdp, new, previous)
-
-    fused = getattr(mdp.transition, "fused_optimality_sweeps", None)
-    run = (
-        None
-        if sweeps == 1 or fused is None
-        else fused(mdp.reward, mdp.discount, mdp.terminal, mdp.action_mask, sweeps)
-    )
-    if run is None:
-        return ordinary
-
-    def kernel(values):
-        new, statistics = run(values)
-        return new, _Progress(*statistics)
-
-    platforms = dict.fromkeys(FUSED_GRID_PLATFORMS, kernel)
-    return lambda values: jax.lax.platform_dependent(values, default=ordinary, **platforms)
+def _check_sweeps_per_check(check_every: int) -> int:
+    if isinstance(check_every, bool) or not isinstance(check_every, int) or check_every < 1:
+        raise ValueError(f"check_every is {check_every!r}, expected a positive int")
+    return check_every
 
 
 @functools.partial(
-    jax.jit,
-    static_argnames=(
-        "num_iterations",
-        "unroll",
-        "progress_every",
-        "check_every",
-        "sweeps_per_pass",
-    ),
+    jax.jit, static_argnames=("num_iterations", "unroll", "progress_every", "check_every")
 )
 def _value_iteration(
     mdp,
@@ -339,20 +284,17 @@ def _value_iteration(
     unroll,
     progress_every=None,
     check_every=1,
-    sweeps_per_pass=1,
 ):
     backup = bellman.optimality_operator(mdp)
-    sweep = _optimality_pass(mdp, backup, 1)
-    run_pass = _optimality_pass(mdp, backup, sweeps_per_pass)
+
+    def sweep(values):
+        new = backup(values)
+        return new, _Progress.of(mdp, new, values)
 
     start = (initial_values, _Progress.start(mdp.reward.dtype))
     if num_iterations is not None:
-        passes, rest = divmod(num_iterations, sweeps_per_pass)
-        carry = jax.lax.fori_loop(
-            0, passes, lambda _, carry: run_pass(carry[0]), start, unroll=unroll
-        )
         values, progress = jax.lax.fori_loop(
-            0, rest, lambda _, carry: sweep(carry[0]), carry, unroll=True
+            0, num_iterations, lambda _, carry: sweep(carry[0]), start, unroll=unroll
         )
         # V_k itself is returned (no midpoint shift), so only the sup rule guarantees it.
         return _greedy_solution(mdp, values, num_iterations, progress, tol, midpoint=False)
@@ -363,7 +305,7 @@ def _value_iteration(
 
     def body(carry):
         values, _, iteration = carry
-        return (*run_pass(values), iteration + sweeps_per_pass)
+        return (*sweep(values), iteration + 1)
 
     def block(carry):
         """``check_every`` sweeps; those after the rule is met keep the carry as it was."""
@@ -380,7 +322,7 @@ def _value_iteration(
         body if check_every == 1 else block,
         (*start, jnp.asarray(0, jnp.int32)),
         every=progress_every,
-        total=-(-max_iterations // (check_every * sweeps_per_pass)),
+        total=-(-max_iterations // check_every),
         desc="value_iteration",
     )
     return _greedy_solution(mdp, values, iterations, progress, tol)

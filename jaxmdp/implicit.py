@@ -295,11 +295,29 @@ def attach_solution(mdp: MDP, solution: Any, policy_probs: jax.Array | None = No
 @jax.jit
 def _attach_solution(mdp: MDP, solution: Any, policy_probs: jax.Array) -> Any:
     values = attach_policy_gradient(mdp, policy_probs, solution.values)
+    q_values = jax.lax.stop_gradient(solution.q_values)
     return solution.replace(
         values=values,
-        q_values=bellman.q_values(mdp, values),
+        q_values=_reuse_q_values(mdp, values, q_values),
         residual=jax.lax.stop_gradient(solution.residual),
     )
+
+
+@jax.custom_jvp
+def _reuse_q_values(mdp: MDP, values: jax.Array, q_values: jax.Array) -> jax.Array:
+    """``q_values``, which the solver computed as ``bellman.q_values(mdp, values)``, with that
+    function's derivative in ``mdp`` and ``values``: the forward pass does not compute them a
+    second time (one ``expect`` of the layout per solve; 8% of value iteration's time on
+    bench/bench_scale.py's family at S = 10^5)."""
+    return q_values
+
+
+@_reuse_q_values.defjvp
+def _reuse_q_values_jvp(primals, tangents):
+    mdp, values, q_values = primals
+    mdp_dot, values_dot, _ = tangents
+    _, q_dot = jax.jvp(bellman.q_values, (mdp, values), (mdp_dot, values_dot))
+    return q_values, q_dot
 
 
 def tied_states(mdp: MDP, q_values: jax.Array, *, tol: float = 1e-8) -> jax.Array:

@@ -120,6 +120,33 @@ def test_policy_and_modified_policy_iteration_give_the_same_gradients(x64):
             np.testing.assert_allclose(gradient[name], expected[name], rtol=1e-9, atol=1e-10)
 
 
+@pytest.mark.parametrize("layout", ["dense", "sparse"])
+def test_q_value_gradients_match_central_differences_and_both_modes_agree(x64, layout):
+    """d (w . Q*) / d (reward, transition prob, discount) through value iteration: the solver
+    returns the Q it computed, carrying the derivative of R + gamma P V* (forward and reverse
+    mode give the same directional derivative); policy evaluation's Q likewise."""
+    mdp = random_dense(5) if layout == "dense" else random_sparse(6)
+    weights = jnp.asarray(np.random.default_rng(7).normal(size=mdp.reward.shape))
+
+    def objective(inputs):
+        solution = jaxmdp.value_iteration(with_inputs(mdp, inputs), tol=TIGHT)
+        return jnp.sum(weights * solution.q_values)
+
+    inputs = inputs_of(mdp)
+    gradient = assert_matches_finite_differences(objective, inputs)
+    direction = jax.tree_util.tree_map(lambda x: jnp.ones_like(x) * 0.3, inputs)
+    _, forward = jax.jvp(objective, (inputs,), (direction,))
+    reverse = sum(jnp.sum(gradient[name] * direction[name]) for name in inputs)
+    np.testing.assert_allclose(forward, reverse, rtol=1e-9)
+
+    def evaluation_objective(inputs):
+        changed = with_inputs(mdp, inputs)
+        solution = jaxmdp.policy_evaluation(changed, jnp.zeros(6, jnp.int32), method="exact")
+        return jnp.sum(weights * solution.q_values)
+
+    assert_matches_finite_differences(evaluation_objective, inputs)
+
+
 @pytest.mark.parametrize("method", ["exact", "iterative"])
 def test_policy_evaluation_gradients_in_the_model_and_the_policy(x64, method):
     """V^pi of a stochastic policy: the policy's probabilities get gradients too."""

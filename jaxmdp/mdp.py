@@ -337,8 +337,8 @@ class SparseTransition:
         prob, next_state = self.prob, self.next_state
         one_action = prob.shape[-2] == 1
         if one_action:
-            # One action per state (a policy's chain, :meth:`restrict`): XLA's CPU gather was
-            # 5x slower per entry with the unit axis than on the squeezed [S, K] arrays.
+            # One action per state: XLA's CPU gather was 5x slower per entry with the unit
+            # axis than on the squeezed [S, K] arrays.
             prob, next_state = prob[..., 0, :], next_state[..., 0, :]
         dtype = jnp.promote_types(prob.dtype, values.dtype)
         expected = jax.lax.platform_dependent(
@@ -364,14 +364,17 @@ class SparseTransition:
         columns = self.next_state.reshape(num_states, -1)
         return jnp.zeros((num_states, num_states), mass.dtype).at[rows, columns].add(mass)
 
-    def restrict(self, actions: jax.Array) -> SparseTransition:
-        """actions [S] int -> the layout of the chain under them, [S, 1, K] (one action per
-        state): its ``expect`` reads S K entries instead of S A K."""
-        chosen = actions[:, None, None]
-        return SparseTransition(
-            next_state=jnp.take_along_axis(self.next_state, chosen, axis=1),
-            prob=jnp.take_along_axis(self.prob, chosen, axis=1),
-        )
+    def restrict(self, actions: jax.Array) -> ChosenRows:
+        """actions [S] int -> the layout of the chain under them: each state's chosen row,
+        [S, K]; its ``expect`` reads S K entries instead of S A K."""
+        states = jnp.arange(self.num_states)
+
+        def chosen(x: jax.Array) -> jax.Array:
+            # In range by construction (greedy actions, or a policy checked where concrete):
+            # the default fill mode would add a masked copy of the rows.
+            return x.at[states, actions].get(mode="promise_in_bounds")
+
+        return ChosenRows(next_state=chosen(self.next_state), prob=chosen(self.prob))
 
     def with_probability_dtype(self, dtype: Any) -> SparseTransition:
         """The same layout with ``prob`` stored as ``dtype`` (e.g. ``jnp.bfloat16``: half the
@@ -430,6 +433,41 @@ class SparseTransition:
             tolerance = max(tolerance, prob.shape[-1] * float(jnp.finfo(stored).eps))
             prob = prob.astype(np.float32)  # numpy reduces bfloat16 / float16 via float32
         _check_probabilities("prob", prob, tolerance)
+
+
+@pytree_dataclass
+class ChosenRows:
+    """The chain of a :class:`SparseTransition` under one action per state
+    (:meth:`SparseTransition.restrict`): ``next_state [S, K]`` and ``prob [S, K]``, the chosen
+    rows, with ``expect(values [S]) -> [S, 1]``.
+
+    Two-dimensional, so that every loop of a policy evaluation reads the same buffer: with
+    [S, 1, K] rows XLA carried an [S, K] view next to them into policy iteration's loops and
+    copied it (2026-12-22: PI's compiled scratch 40 -> 20 MiB at S = 10^5, K = 20).
+    """
+
+    next_state: jax.Array
+    prob: jax.Array
+
+    @property
+    def num_states(self) -> int:
+        return self.prob.shape[-2]
+
+    @property
+    def num_actions(self) -> int:
+        return 1
+
+    def expect(self, values: jax.Array) -> jax.Array:
+        """values [S] -> [S, 1]: sum_k prob[s, k] values[next_state[s, k]]."""
+        dtype = jnp.promote_types(self.prob.dtype, values.dtype)
+        expected = jax.lax.platform_dependent(
+            self.prob,
+            self.next_state,
+            values,
+            cpu=lambda *args: _cpu_gathers(*args, dtype),
+            default=lambda *args: _reduced_gathers(*args, dtype),
+        )
+        return expected[..., None]
 
 
 def probability_unit_roundoff(dtype: Any) -> float:

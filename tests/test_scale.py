@@ -148,7 +148,8 @@ def test_cpu_column_expect_equals_the_reduced_expect(monkeypatch, x64):
 
     def reduced(layout, v):
         prob = layout.prob.astype(v.dtype)
-        return jnp.sum(prob * v[layout.next_state], axis=-1)
+        expected = jnp.sum(prob * v[layout.next_state], axis=-1)
+        return expected[..., None] if isinstance(layout, mdp_module.ChosenRows) else expected
 
     def outputs(expect):
         grad = jax.grad(lambda v: jnp.sum(jnp.sin(expect(v))))(values)
@@ -163,6 +164,27 @@ def test_cpu_column_expect_equals_the_reduced_expect(monkeypatch, x64):
     compiled = jax.jit(lambda m: jaxmdp.value_iteration(m, tol=1e-9)).lower(sparse).compile()
     gathered_bytes = 60 * 5 * 20 * 8
     assert compiled.memory_analysis().temp_size_in_bytes < gathered_bytes
+
+
+def test_a_policy_chain_is_one_copy_of_the_chosen_rows(x64):
+    """``restrict`` gathers each state's chosen row once, [S, K]: its expect equals the full
+    layout's at those actions, and policy iteration's compiled scratch holds one copy of the
+    rows (S K (8 + 4) bytes here), not the two or three an [S, 1, K] chain cost."""
+    sparse, _ = sparse_and_dense()
+    actions = (jnp.arange(60) * 7) % 5
+    chain = sparse.transition.restrict(actions)
+    assert chain.prob.shape == chain.next_state.shape == (60, 20)
+    values = jnp.asarray(np.random.default_rng(3).normal(size=60))
+    np.testing.assert_allclose(
+        chain.expect(values)[:, 0], sparse.expect(values)[jnp.arange(60), actions], atol=1e-13
+    )
+    row_bytes = 60 * 20 * (8 + 4)
+    for solve in (
+        lambda m: jaxmdp.modified_policy_iteration(m, tol=1e-9),
+        lambda m: jaxmdp.policy_iteration(m, method="iterative", tol=1e-9),
+    ):
+        scratch = jax.jit(solve).lower(sparse).compile().memory_analysis().temp_size_in_bytes
+        assert row_bytes <= scratch < 2 * row_bytes
 
 
 def test_policy_iteration_on_a_hundred_thousand_state_sparse_mdp_takes_seconds(x64):

@@ -296,6 +296,19 @@ def _cpu_gathers(
     )
 
 
+def _gathered_sums(prob: jax.Array, next_state: jax.Array, values: jax.Array) -> jax.Array:
+    """prob, next_state [S, ..., K], values [S] -> [S, ...]: sum_k prob values[next_state], in
+    the wider of the two dtypes; :func:`_cpu_gathers` on CPU, one fused pass elsewhere."""
+    dtype = jnp.promote_types(prob.dtype, values.dtype)
+    return jax.lax.platform_dependent(
+        prob,
+        next_state,
+        values,
+        cpu=lambda *args: _cpu_gathers(*args, dtype),
+        default=lambda *args: _reduced_gathers(*args, dtype),  # GPUs fuse the gather
+    )
+
+
 @pytree_dataclass
 class SparseTransition:
     """P as K successors per pair: ``next_state [S, A, K]`` int32 and ``prob [S, A, K]``.
@@ -340,14 +353,7 @@ class SparseTransition:
             # One action per state: XLA's CPU gather was 5x slower per entry with the unit
             # axis than on the squeezed [S, K] arrays.
             prob, next_state = prob[..., 0, :], next_state[..., 0, :]
-        dtype = jnp.promote_types(prob.dtype, values.dtype)
-        expected = jax.lax.platform_dependent(
-            prob,
-            next_state,
-            values,
-            cpu=lambda *args: _cpu_gathers(*args, dtype),
-            default=lambda *args: _reduced_gathers(*args, dtype),  # GPUs fuse the gather
-        )
+        expected = _gathered_sums(prob, next_state, values)
         return expected[..., None] if one_action else expected
 
     def push(self, weights: jax.Array) -> jax.Array:
@@ -459,15 +465,7 @@ class ChosenRows:
 
     def expect(self, values: jax.Array) -> jax.Array:
         """values [S] -> [S, 1]: sum_k prob[s, k] values[next_state[s, k]]."""
-        dtype = jnp.promote_types(self.prob.dtype, values.dtype)
-        expected = jax.lax.platform_dependent(
-            self.prob,
-            self.next_state,
-            values,
-            cpu=lambda *args: _cpu_gathers(*args, dtype),
-            default=lambda *args: _reduced_gathers(*args, dtype),
-        )
-        return expected[..., None]
+        return _gathered_sums(self.prob, self.next_state, values)[..., None]
 
 
 def probability_unit_roundoff(dtype: Any) -> float:

@@ -354,7 +354,8 @@ class _Chain:
     sum_s' P_pi(s, s') values(s'), and ``reward [S]`` = R_pi, both 0 on terminal states.
 
     For a deterministic policy on a layout with ``restrict`` (dense, sparse) the chain keeps
-    only the chosen action's row ([S, 1, ...]), so a product reads 1/A of the layout; for
+    only the chosen action's rows (dense [S, 1, S], sparse :class:`jaxmdp.mdp.ChosenRows`
+    [S, K]), so a product reads 1/A of the layout; for
     probabilities (or layouts without ``restrict``) it mixes ``expect`` over actions.
     """
 

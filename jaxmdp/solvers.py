@@ -231,7 +231,9 @@ def value_iteration(
         (the span rule bounds the midpoint, not V_k, so it does not count here).
       initial_values: [S] V_0.
       unroll: sweeps per loop iteration of the ``num_iterations`` loop (static; same result,
-        less loop overhead on GPU, longer compile).
+        less loop overhead on GPU, longer compile; one H100, open grid of 10^6 states: 8 sweeps
+        per iteration 0.5x the time of 1). On XLA's CPU backend the grid layout's unrolled
+        sweeps ran 10-23x slower than 1 (bench/RESULTS.md, layouts): leave 1 there.
       progress_every: report progress (a tqdm bar, :mod:`jaxmdp.progress`) every this many
         loop iterations (static; ``check_every`` sweeps each); None: no reports.
       check_every: sweeps per iteration of the stopping loop (static). Each sweep still

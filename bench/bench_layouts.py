@@ -9,7 +9,8 @@ sweeps plus the final greedy extraction, same start values; both results are com
 value_iteration made before the grid layout had its own optimality operator
 (bellman.optimality_backup on [S, A], no greedy extraction: a lower bound on the old path's
 time), and a last one a measured memory floor: ``v = 0.5 v + r`` on [S] arrays (12 bytes a
-state, the old operator's bytes), unroll 8.
+state, the old operator's bytes), unroll 8, an optimization barrier per iteration (a GPU row:
+XLA's CPU pipeline drops the barrier and fuses the iterations into one pass).
 mdpax rows (float64): seconds per sweep (steady state, compile apart) and seconds to
 convergence (mdpax ``max_diff`` stopping with epsilon = tol, so its V_k is within tol of V*;
 jaxmdp's span rule with the MacQueen midpoint, within tol of V*: the iteration counts differ),
@@ -136,7 +137,8 @@ def bench_grid(sizes, sweeps: int) -> list[dict]:
 
         def floor(values, addend):
             """A measured floor: 12 bytes a state per sweep (read 2 arrays, write 1)."""
-            # The barrier keeps XLA from fusing the unrolled iterations into one pass.
+            # The barrier is meant to keep XLA from fusing the unrolled iterations into one pass
+            # (on an H100 the 9 x 10^6 row ran at HBM speed; XLA's CPU pipeline removes it).
             return jax.lax.fori_loop(
                 0,
                 sweeps,

@@ -5,7 +5,8 @@ ValueIteration, by jaxmdp on the structured layout and by jaxmdp on the sparse l
 
 Grid rows: open GridWorld-Open-{n} grids (float32), seconds per sweep of ``num_iterations``
 sweeps plus the final greedy extraction, same start values; both results are compared.
-``value_iteration`` runs with unroll 1 and 8. A row times the sweeps
+``value_iteration`` runs with its default unroll (8 on a GPU, 1 on the CPU) and with unroll 1
+and 8. A row times the sweeps
 value_iteration made before the grid layout had its own optimality operator
 (bellman.optimality_backup on [S, A], no greedy extraction: a lower bound on the old path's
 time), and a last one a measured memory floor: ``v = 0.5 v + r`` on [S] arrays (12 bytes a
@@ -40,6 +41,10 @@ from common import device_name, markdown_table, time_compiled, write_result  # n
 
 import jaxmdp  # noqa: E402
 from jaxmdp import envs  # noqa: E402
+
+#: The library's own row: value_iteration with its default unroll (solvers.UNROLL: 8 on a
+#: GPU, 1 on the CPU).
+DEFAULT_ROW = "jaxmdp.value_iteration (default unroll), grid layout"
 
 
 # -- the anchor: the grid env's operator before the grid layout (envs/gridworld.py @ dcbab48) --
@@ -119,7 +124,7 @@ def bench_grid(sizes, sweeps: int) -> list[dict]:
         mdp = env.to_mdp(params)  # layout="auto": the grid layout at this size
         assert isinstance(mdp.transition, jaxmdp.GridTransition)
 
-        def solve(mdp, start, unroll=1):
+        def solve(mdp, start, unroll=None):
             solution = jaxmdp.value_iteration(
                 mdp, num_iterations=sweeps, initial_values=start, unroll=unroll
             )
@@ -149,7 +154,8 @@ def bench_grid(sizes, sweeps: int) -> list[dict]:
 
         flat_start = jnp.zeros(env.num_states, jnp.float32)
         variants = [
-            ("jaxmdp.value_iteration, grid layout", solve),
+            (DEFAULT_ROW, solve),
+            ("jaxmdp.value_iteration(unroll=1), grid layout", functools.partial(solve, unroll=1)),
             ("jaxmdp.value_iteration(unroll=8), grid layout", functools.partial(solve, unroll=8)),
             ("generic bellman.optimality_backup sweeps, grid layout", generic),
         ]
@@ -164,7 +170,7 @@ def bench_grid(sizes, sweeps: int) -> list[dict]:
         timings["measured floor: v = 0.5 v + r (12 bytes a state), unroll 8"] = time_compiled(
             floor, flat_start, addend, repeats=5
         )
-        difference = differences["jaxmdp.value_iteration, grid layout"]
+        difference = differences[DEFAULT_ROW]
         for operator, timing in (
             ("old grid operator (envs.gridworld @ dcbab48)", old_timing),
             *timings.items(),

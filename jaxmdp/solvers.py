@@ -202,7 +202,7 @@ def value_iteration(
     max_iterations: int = 100_000,
     num_iterations: int | None = None,
     initial_values: jax.Array | None = None,
-    unroll: int = 1,
+    unroll: int | None = None,
     progress_every: int | None = None,
     check_every: int = 1,
 ) -> Solution:
@@ -230,10 +230,12 @@ def value_iteration(
         ||V_k - V_(k-1)||_inf <= tol (1 - gamma) / gamma, which bounds ||V_k - V*|| by tol
         (the span rule bounds the midpoint, not V_k, so it does not count here).
       initial_values: [S] V_0.
-      unroll: sweeps per loop iteration of the ``num_iterations`` loop (static; same result,
-        less loop overhead on GPU, longer compile; one H100, open grid of 10^6 states: 8 sweeps
-        per iteration 0.5x the time of 1). On XLA's CPU backend the grid layout's unrolled
-        sweeps ran 10-23x slower than 1 (bench/RESULTS.md, layouts): leave 1 there.
+      unroll: sweeps per loop iteration of the ``num_iterations`` loop (static; the same
+        result, less loop overhead on a GPU, a longer compile). None (default): ``UNROLL``
+        for the default backend, 8 on a GPU (one H100, open grids of 10^6 and 9 x 10^6
+        states: 0.51-0.59x and 0.73-0.74x the time of 1 per sweep), 1 elsewhere (on XLA's CPU
+        backend the grid layout's unrolled sweeps ran 10-23x slower than 1; bench/RESULTS.md,
+        layouts).
       progress_every: report progress (a tqdm bar, :mod:`jaxmdp.progress`) every this many
         loop iterations (static; ``check_every`` sweeps each); None: no reports.
       check_every: sweeps per iteration of the stopping loop (static). Each sweep still
@@ -253,6 +255,8 @@ def value_iteration(
     if initial_values is None:
         initial_values = jnp.zeros_like(mdp.initial)
     check_every = _check_sweeps_per_check(check_every)
+    if unroll is None:
+        unroll = UNROLL.get(jax.default_backend(), 1)
     solution = _value_iteration(
         mdp,
         tol,
@@ -266,6 +270,12 @@ def value_iteration(
     if num_iterations is not None:  # fixed sweeps: differentiable by unrolling the loop
         return solution
     return implicit.attach_solution(mdp, solution)  # gradients through V* = T_greedy V*
+
+
+#: Sweeps per iteration of value_iteration's ``num_iterations`` loop by default, per backend
+#: (``jax.default_backend()``; others: 1). Measured in bench/bench_layouts.py and
+#: bench/bench_solvers.py (bench/RESULTS.md).
+UNROLL = {"gpu": 8}
 
 
 def _check_sweeps_per_check(check_every: int) -> int:

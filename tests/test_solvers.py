@@ -296,6 +296,30 @@ def test_value_iteration_rejects_a_bad_check_every():
             jaxmdp.value_iteration(random_mdp(27), check_every=bad)
 
 
+def test_value_iteration_unrolls_by_the_backends_default_to_the_same_result(monkeypatch):
+    """``unroll=None`` takes ``solvers.UNROLL`` for the default backend (8 on a GPU, absent,
+    hence 1, on the CPU); any unroll gives the same values, bitwise, including one that does not
+    divide the sweep count."""
+    mdp = random_mdp(25)
+    assert solvers.UNROLL.get("cpu") is None and solvers.UNROLL["gpu"] == 8
+    one = jaxmdp.value_iteration(mdp, num_iterations=13, unroll=1)
+    calls = []
+    original = solvers._value_iteration
+
+    def recording(*args):
+        calls.append(args[5])  # the unroll handed to the compiled loop
+        return original(*args)
+
+    monkeypatch.setattr(solvers, "_value_iteration", recording)
+    default = jaxmdp.value_iteration(mdp, num_iterations=13)
+    monkeypatch.setitem(solvers.UNROLL, jax.default_backend(), 4)
+    unrolled = jaxmdp.value_iteration(mdp, num_iterations=13)
+    assert calls == [1, 4]
+    for solution in (default, unrolled):
+        np.testing.assert_array_equal(solution.values, one.values)
+        np.testing.assert_array_equal(solution.policy, one.policy)
+
+
 def test_value_iteration_fixed_sweeps_apply_the_backup_k_times(x64):
     mdp = random_mdp(24)
     values = jnp.zeros(7)

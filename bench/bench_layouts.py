@@ -161,16 +161,14 @@ def bench_grid(sizes, sweeps: int) -> list[dict]:
         ]
         timings = {}
         differences = {}
-        for name, function in variants:
+        for name, function in variants:  # each row's own values against the old operator's
             timings[name] = time_compiled(function, mdp, flat_start, repeats=5)
-            if function is not generic:
-                values = np.asarray(env.grid_values(function(mdp, flat_start)[0]))
-                differences[name] = float(np.nanmax(np.abs(values - old_values)))
+            values = np.asarray(env.grid_values(function(mdp, flat_start)[0]))
+            differences[name] = float(np.nanmax(np.abs(values - old_values)))
         addend = jnp.ones(env.num_states, jnp.float32)
         timings["measured floor: v = 0.5 v + r (12 bytes a state), unroll 8"] = time_compiled(
             floor, flat_start, addend, repeats=5
         )
-        difference = differences[DEFAULT_ROW]
         for operator, timing in (
             ("old grid operator (envs.gridworld @ dcbab48)", old_timing),
             *timings.items(),
@@ -184,9 +182,7 @@ def bench_grid(sizes, sweeps: int) -> list[dict]:
                     "compile_s": timing["compile_s"],
                     "seconds_per_sweep": timing["seconds"] / sweeps,
                     "x_old": timing["seconds"] / old_timing["seconds"],
-                    "max_abs_diff_vs_old": None
-                    if operator.startswith("measured floor")
-                    else differences.get(operator, difference),
+                    "max_abs_diff_vs_old": differences.get(operator),  # None: the anchors
                 }
             )
             print(rows[-1], flush=True)

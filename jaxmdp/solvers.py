@@ -273,8 +273,8 @@ def value_iteration(
 
 
 #: Sweeps per iteration of value_iteration's ``num_iterations`` loop by default, per backend
-#: (``jax.default_backend()``; others: 1). Measured in bench/bench_layouts.py and
-#: bench/bench_solvers.py (bench/RESULTS.md).
+#: (``jax.default_backend()``; others: 1). Measured in bench/bench_layouts.py (the grid rows
+#: with unroll 1 and 8; bench/RESULTS.md).
 UNROLL = {"gpu": 8}
 
 

@@ -133,9 +133,9 @@ def test_push_is_a_segment_sum_equal_to_the_dense_push(x64):
 def test_cpu_column_expect_equals_the_reduced_expect(monkeypatch, x64):
     """The CPU ``expect`` (K gathered columns summed elementwise, in chunks past
     ``CPU_SUCCESSOR_CHUNK``) equals ``sum(prob * values[next_state], -1)`` to rounding, for the
-    [S, A, K] layout, a restricted [S, 1, K] chain and bfloat16 storage, under vmap and grad,
-    with one chunk and with chunks of 7 columns (20 = 7 + 7 + 6); value iteration's compiled
-    scratch holds no [S, A, K] gather."""
+    [S, A, K] layout, a policy's [S, K] chain (``restrict``) and bfloat16 storage, under vmap
+    and grad, with one chunk and with chunks of 7 columns (20 = 7 + 7 + 6); value iteration's
+    compiled scratch holds no [S, A, K] gather."""
     sparse, _ = sparse_and_dense()
     transition = sparse.transition
     values = jnp.asarray(np.random.default_rng(2).normal(size=60))

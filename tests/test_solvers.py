@@ -297,11 +297,10 @@ def test_value_iteration_rejects_a_bad_check_every():
 
 
 def test_value_iteration_unrolls_by_the_backends_default_to_the_same_result(monkeypatch):
-    """``unroll=None`` takes ``solvers.UNROLL`` for the default backend (8 on a GPU, absent,
-    hence 1, on the CPU); any unroll gives the same values, bitwise, including one that does not
-    divide the sweep count."""
+    """``unroll=None`` takes ``solvers.UNROLL`` for the default backend (1 where it has no
+    entry, as on the CPU); any unroll gives the same values, bitwise, including one that does
+    not divide the sweep count."""
     mdp = random_mdp(25)
-    assert solvers.UNROLL.get("cpu") is None and solvers.UNROLL["gpu"] == 8
     one = jaxmdp.value_iteration(mdp, num_iterations=13, unroll=1)
     calls = []
     original = solvers._value_iteration

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import functools
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -46,6 +47,34 @@ from common import (  # noqa: E402
 from jaxmdp import envs, pg  # noqa: E402
 
 FEEDBACK = jnp.array([0.1, 0.0, 2.0, 0.2, 0.4])  # u = clip(FEEDBACK . obs): keeps it moving
+
+
+def loop_kernels(run, *args) -> int | None:
+    """Kernels per iteration of the timed scan: the fusions and custom calls in the body of
+    the compiled program's largest while loop, counting those inside the computations its
+    ``call``s apply (XLA's GPU command buffers); None when there is no loop."""
+    text = jax.jit(run).lower(*args).compile().as_text()
+    computations: dict[str, list[str]] = {}
+    lines: list[str] = []
+    for line in text.splitlines():
+        header = re.match(r"^(?:ENTRY )?%?([\w.\-]+) .*\{$", line)
+        if header:
+            lines = computations.setdefault(header.group(1), [])
+        else:
+            lines.append(line)
+
+    def kernels(name: str) -> int:
+        count = 0
+        for line in computations.get(name, []):
+            if " fusion(" in line or " custom-call(" in line:
+                count += 1
+            elif " call(" in line:
+                called = re.findall(r"to_apply=%?([\w.\-]+)", line)
+                count += sum(kernels(callee) for callee in called)
+        return count
+
+    bodies = re.findall(r"body=%?([\w.\-]+)", text)
+    return max((kernels(body) for body in bodies), default=None)
 
 
 def total_of(tree) -> jax.Array:
@@ -118,7 +147,27 @@ def ablation_scans(env, num_envs: int, num_steps: int) -> dict:
         )
         return states.replace(qpos=qpos, qvel=qvel), jnp.zeros(())
 
+    def rewards_per_env(key, states):
+        """env.step with its rewards added up per env ([B] carry, one sum at the end) instead
+        of summed over the batch every step: no reduction kernel per step."""
+
+        def body(carry, key):
+            states, obs, totals = carry
+            actions = jnp.clip(obs @ FEEDBACK, -1.0, 1.0)[:, None]
+            keys = jax.random.split(key, num_envs)
+            obs, states, reward, *_ = jax.vmap(env.step, (0, 0, 0, None))(
+                keys, states, actions, params
+            )
+            return (states, obs, totals + reward), None
+
+        obs = jax.vmap(lambda s: env.observation(s.qpos, s.qvel, params))(states)
+        (states, obs, totals), _ = jax.lax.scan(
+            body, (states, obs, jnp.zeros(num_envs)), jax.random.split(key, num_steps)
+        )
+        return jnp.sum(totals) + total_of(states) + total_of(obs)
+
     return {
+        "ablation: env.step, rewards added up per env (no per-step reduction)": rewards_per_env,
         "ablation: env.step, keys not split per step": scan(full_fixed_keys),
         "ablation: step_env (no reset, no time limit)": scan(step_env_only),
         "ablation: physics_step only": scan(physics_only),
@@ -238,6 +287,10 @@ def bench_throughput(
                     "steps_per_s": num_envs * num_steps / timing["seconds"],
                 }
             )
+            if ablation:
+                rows[-1]["loop_kernels"] = loop_kernels(
+                    run, rbg_key if "unsafe_rbg" in name else key, carry
+                )
             print(rows[-1], flush=True)
         if python_loop:
 

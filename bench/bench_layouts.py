@@ -18,9 +18,14 @@ jaxmdp's span rule with the MacQueen midpoint, within tol of V*: the iteration c
 and ||V - V_mdpax||_inf of each jaxmdp layout. mdpax per sweep: one ``_iteration_step``
 (its jitted, pmapped sweep); jaxmdp per sweep: (T(2k sweeps) - T(k sweeps)) / k.
 
-Usage: python bench/bench_layouts.py [--quick] [--grid-only] [--out DIR]
-  --quick: CPU sizes (grids 300 and 1000; max_useful_life 2 and 3, discount 0.9);
-  full: grids 1000 and 3000 (10^6 and 9 x 10^6 states); max_useful_life 2 .. 5, discount 0.99.
+Usage: python bench/bench_layouts.py [--quick] [--grid-only | --neighbours] [--grid-sizes N ...]
+  [--sweeps N] [--out DIR]
+  --quick: CPU sizes (grids 300 and 1000, 20 sweeps; max_useful_life 2 and 3, discount 0.9);
+  full: grids 1000 and 3000 (10^6 and 9 x 10^6 states), 200 sweeps; max_useful_life 2 .. 5,
+  discount 0.99. --grid-sizes and --sweeps override the grid rows' sizes and sweep count.
+  --neighbours: only the grid rows, run with each of the grid layout's two neighbour
+  implementations forced in turn (the CPU's one zero-padded copy, a GPU's shifted copy per
+  move), two alternating rounds in one process (suite ``layouts_neighbours``).
 """
 
 from __future__ import annotations
@@ -45,6 +50,8 @@ from jaxmdp import envs  # noqa: E402
 #: The library's own row: value_iteration with its default unroll (solvers.UNROLL: 8 on a
 #: GPU, 1 on the CPU).
 DEFAULT_ROW = "jaxmdp.value_iteration (default unroll), grid layout"
+#: GridTransition's neighbour implementations (``--neighbours``): the CPU's, then a GPU's.
+NEIGHBOURS = ("_padded_neighbours", "_shifted_neighbours")
 
 
 # -- the anchor: the grid env's operator before the grid layout (envs/gridworld.py @ dcbab48) --
@@ -191,6 +198,25 @@ def bench_grid(sizes, sweeps: int) -> list[dict]:
 
 
 # -- mdpax's De Moor perishable inventory ------------------------------------------------------
+def bench_neighbours(sizes, sweeps: int, rounds: int = 2) -> list[dict]:
+    """The grid rows with ``GridTransition._neighbours`` forced to each implementation."""
+    default = jaxmdp.GridTransition._neighbours
+    rows = []
+    try:
+        for round_index in range(rounds):
+            for name in NEIGHBOURS:
+                jaxmdp.GridTransition._neighbours = getattr(jaxmdp.GridTransition, name)
+                jax.clear_caches()  # no trace of the other implementation is reused
+                rows += [
+                    {**row, "neighbours": name, "round": round_index}
+                    for row in bench_grid(sizes, sweeps)
+                ]
+    finally:
+        jaxmdp.GridTransition._neighbours = default
+        jax.clear_caches()
+    return rows
+
+
 def _mdpax_solver(problem, discount, tol):
     from mdpax.solvers.value_iteration import ValueIteration
 
@@ -297,11 +323,30 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="CPU sizes")
     parser.add_argument("--out", help="also write the JSON to this directory")
     parser.add_argument("--grid-only", action="store_true", help="skip the mdpax rows")
+    parser.add_argument(
+        "--neighbours", action="store_true", help="grid rows with each neighbour implementation"
+    )
+    parser.add_argument("--grid-sizes", type=int, nargs="+", help="grid side lengths")
+    parser.add_argument("--sweeps", type=int, help="sweeps per grid row")
     args = parser.parse_args()
     if args.out:
         os.environ["OUT"] = args.out
-    grid_sizes = (300, 1000) if args.quick else (1000, 3000)
-    grid_rows = bench_grid(grid_sizes, sweeps=20 if args.quick else 200)
+    grid_sizes = args.grid_sizes or ((300, 1000) if args.quick else (1000, 3000))
+    sweeps = args.sweeps or (20 if args.quick else 200)
+    if args.neighbours:
+        rows = bench_neighbours(grid_sizes, sweeps)
+        table = markdown_table(
+            ["neighbours", "round", "operator", "states", "s / sweep", "x old"],
+            [
+                [r["neighbours"], r["round"], r["operator"], r["states"]]
+                + [r["seconds_per_sweep"], r["x_old"]]
+                for r in rows
+            ],
+        )
+        suffix = "-quick" if args.quick else ""
+        print(write_result(f"layouts_neighbours{suffix}", rows, table))
+        return
+    grid_rows = bench_grid(grid_sizes, sweeps)
     lives, discount = ((2, 3), 0.9) if args.quick else ((2, 3, 4, 5), 0.9)
     tol = 1e-7
     suite = "layouts-quick" if args.quick else "layouts"

@@ -119,6 +119,32 @@ class GridTransition:
         return layout._neighbours(grid)
 
     def _neighbours(self, grid: jax.Array) -> list[jax.Array]:
+        return jax.lax.platform_dependent(
+            grid, cpu=self._padded_neighbours, default=self._shifted_neighbours
+        )
+
+    def _padded_neighbours(self, grid: jax.Array) -> list[jax.Array]:
+        """The CPU's: one zero-padded copy of the grid serves every move (a move's landed
+        values are a static slice of it). Measured by ``bench/bench_layouts.py
+        --neighbours``: on 2 CPU cores 1.7-2x faster per sweep than a shifted copy per move
+        (XLA's CPU fusion writes each shifted copy out; at 10^6 states they outgrow the L3);
+        on an H100 about 6% slower in value_iteration's unrolled loop. Equal values; a sweep
+        can round differently (XLA contracts multiply-adds into FMAs per fusion)."""
+        padded, (top, left) = _zero_padded(grid, self.moves)
+        num_rows, num_cols = self.shape
+        result = []
+        for d_row, d_col in self.moves:
+            stays = self._stays((d_row, d_col))
+            if (d_row, d_col) == (0, 0):
+                landed = grid
+            else:
+                row0, col0 = top + d_row, left + d_col
+                landed = padded[..., row0 : row0 + num_rows, col0 : col0 + num_cols]
+            result.append(landed if stays is None else jnp.where(stays, grid, landed))
+        return result
+
+    def _shifted_neighbours(self, grid: jax.Array) -> list[jax.Array]:
+        """A GPU's: one shifted copy per move, which XLA fuses into the consumer."""
         result = []
         for move in self.moves:
             stays = self._stays(move)
@@ -342,6 +368,19 @@ def _shifted(grid: jax.Array, move: tuple[int, int], fill: Any) -> jax.Array:
     num_rows, num_cols = grid.shape[-2:]
     row0, col0 = max(d_row, 0), max(d_col, 0)
     return padded[..., row0 : row0 + num_rows, col0 : col0 + num_cols]
+
+
+def _zero_padded(
+    grid: jax.Array, moves: Sequence[tuple[int, int]]
+) -> tuple[jax.Array, tuple[int, int]]:
+    """grid [..., R, C] -> (padded [..., R + top + bottom, C + left + right], (top, left)):
+    zeros around the grid, as wide as the longest move in each direction."""
+    top = max(max(-d_row for d_row, _ in moves), 0)
+    bottom = max(max(d_row for d_row, _ in moves), 0)
+    left = max(max(-d_col for _, d_col in moves), 0)
+    right = max(max(d_col for _, d_col in moves), 0)
+    pads = [(0, 0, 0)] * (grid.ndim - 2) + [(top, bottom, 0), (left, right, 0)]
+    return jax.lax.pad(grid, jnp.zeros((), grid.dtype), pads), (top, left)
 
 
 def _edge_shifted(grid: jax.Array, move: tuple[int, int]) -> jax.Array:

@@ -14,7 +14,7 @@ import pytest
 
 import jaxmdp
 from jaxmdp import envs
-from jaxmdp.grid import GridTransition, grid_transition
+from jaxmdp.grid import COMPASS_MOVES, GridTransition, grid_transition
 
 sys.path.insert(0, os.path.dirname(__file__))
 import reference_mdps  # noqa: E402
@@ -109,6 +109,36 @@ def test_general_moves_operations_equal_the_dense_matrix(x64):
             np.testing.assert_allclose(ours, theirs, atol=1e-12)
     np.testing.assert_allclose(operations(layout)[-1], dense, atol=1e-12)
     layout.validate()
+
+
+@pytest.mark.parametrize("case", ["open compass", "walls, general moves, absorbing"])
+def test_both_neighbour_implementations_land_on_the_same_values(case):
+    """The CPU's neighbours (one zero-padded copy) and a GPU's (a shifted copy per move, edge
+    replication on open grids), both run here on the CPU: bit for bit the values of the cells
+    each move lands in, found by loops (off the grid, into a wall or from an absorbing cell:
+    the cell itself)."""
+    if case == "open compass":
+        wall, moves, absorbing = np.zeros((4, 7), bool), COMPASS_MOVES, None
+    else:
+        wall = np.zeros((5, 6), bool)
+        wall[1, 2] = wall[3, 3] = wall[0, 5] = True
+        absorbing = np.zeros_like(wall)
+        absorbing[4, 0] = True
+        moves = ((0, 0), (-1, 1), (2, 0), (1, -2), (0, -1))
+    move_prob = np.full((2, len(moves)), 1.0 / len(moves))
+    layout = grid_transition(wall, move_prob, moves=moves, absorbing=absorbing)
+    values = jnp.asarray(np.random.default_rng(5).normal(size=layout.num_states), jnp.float32)
+    grid = np.asarray(layout.to_grid(values))
+    expected = np.empty((len(moves), *wall.shape), np.float32)
+    for m, (d_row, d_col) in enumerate(moves):
+        for r, c in np.ndindex(wall.shape):
+            row, col = r + d_row, c + d_col
+            inside = 0 <= row < wall.shape[0] and 0 <= col < wall.shape[1]
+            stays = not inside or wall[row, col] or (absorbing is not None and absorbing[r, c])
+            expected[m, r, c] = grid[r, c] if stays else grid[row, col]
+    for implementation in (layout._padded_neighbours, layout._shifted_neighbours):
+        landed = np.stack(jax.jit(implementation)(jnp.asarray(grid)))
+        np.testing.assert_array_equal(landed[:, ~wall], expected[:, ~wall])
 
 
 def test_optimality_operator_equals_the_generic_backup(x64):

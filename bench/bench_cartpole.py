@@ -478,6 +478,20 @@ def plot(training: dict, ppo: dict, horizon: int, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def throughput_table(rows: list[dict]) -> str:
+    """The throughput rows; with ``--ablation`` also the kernels per loop iteration."""
+    kernels = any("loop_kernels" in r for r in rows)
+    header = ["contender", "loop", "envs", "env steps/s", "compile s"]
+    return markdown_table(
+        header + (["kernels / step"] if kernels else []),
+        [
+            [r["contender"], r["loop"], r["num_envs"], r["steps_per_s"], r["compile_s"]]
+            + ([r.get("loop_kernels", "-")] if kernels else [])
+            for r in rows
+        ],
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
@@ -497,13 +511,7 @@ def main() -> None:
         ppo_steps, ppo_evals = (100_000 if on_cpu else 2_000_000), 8
     throughput = bench_throughput(sizes, num_steps, python_loop=on_cpu, ablation=args.ablation)
     if args.throughput_only:
-        markdown = markdown_table(
-            ["contender", "loop", "envs", "env steps/s", "compile s"],
-            [
-                [r["contender"], r["loop"], r["num_envs"], r["steps_per_s"], r["compile_s"]]
-                for r in throughput
-            ],
-        )
+        markdown = throughput_table(throughput)
         print(markdown)
         suffix = "-ablation" if args.ablation else "-throughput"
         write_result("cartpole" + suffix + ("-quick" if args.quick else ""), throughput, markdown)

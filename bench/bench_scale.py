@@ -7,7 +7,9 @@ rewards, discount 0.9, tolerance 1e-3. Sizes S = 10^4, 10^5, 10^6 (``--quick``: 
 
 Each (library, size) runs in its own subprocess, so its peak RSS (VmHWM) is its own (for
 jaxmdp also the peak of each solve alone: VmHWM reset after the MDP is built, so the input
-arrays and their device copy do not count, the runtime, the layout and the solve do); every
+arrays and their device copy do not count, the runtime, the layout and the solve do; the
+solvers before it in the process hand their freed heap back first, ``malloc_trim``; "solve
+peak" covers compile and runs, "run peak" the runs of the compiled solver only); every
 subprocess draws the same MDP from the same seeds (in chunks of 10^5 states, float32/int32
 straight away, so drawing adds no float64 copy). Rows:
 
@@ -41,6 +43,7 @@ Usage: python bench/bench_scale.py [--quick] [--sizes 10000 100000] [--libraries
 from __future__ import annotations
 
 import argparse
+import ctypes
 import gc
 import json
 import os
@@ -93,6 +96,15 @@ def reset_peak_rss() -> bool:
     except OSError:
         return False
     return True
+
+
+def release_freed_heap() -> None:
+    """Hands the heap's free pages back to the OS (glibc ``malloc_trim``), so a solver's RSS
+    peak does not include what the solvers before it in this process freed but malloc kept."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def current_rss_bytes() -> int:
@@ -172,10 +184,13 @@ def worker_jaxmdp(num_states: int, reference: str | None, one_core: bool = False
     rows = []
     for name, solve in solvers.items():
         gc.collect()
+        release_freed_heap()
         solve_peak_known = reset_peak_rss()
         start = time.perf_counter()
         compiled = jax.jit(solve).lower(mdp).compile()
         compile_s = time.perf_counter() - start
+        compile_peak = peak_rss_bytes()
+        reset_peak_rss()
         block(compiled(mdp))
         times = []
         for _ in range(3):
@@ -200,7 +215,10 @@ def worker_jaxmdp(num_states: int, reference: str | None, one_core: bool = False
                 "layout_bytes": layout,
                 "baseline_rss_bytes": baseline,
                 "peak_rss_bytes": max(process_peak, peak_rss_bytes()),
-                "solve_peak_rss_bytes": peak_rss_bytes() if solve_peak_known else None,
+                "solve_peak_rss_bytes": (
+                    max(compile_peak, peak_rss_bytes()) if solve_peak_known else None
+                ),
+                "run_peak_rss_bytes": peak_rss_bytes() if solve_peak_known else None,
                 "device_peak_bytes": (stats or {}).get("peak_bytes_in_use"),
             }
         )
@@ -435,7 +453,7 @@ def markdown(rows: list[dict]) -> str:
         if "seconds" not in row:
             status = row.get("skipped") or row.get("failed", "")[:80]
             row_start = [row["states"], row.get("round", 1), row["library"]]
-            table.append(row_start + ["-"] * 5 + [status, "-"])
+            table.append(row_start + ["-"] * 5 + [status, "-", "-"])
             continue
         error = row.get("error")
         table.append(
@@ -449,9 +467,10 @@ def markdown(rows: list[dict]) -> str:
                 "-" if error is None else f"{error:.2e}",
                 "-" if "peak_rss_bytes" not in row else f"{row['peak_rss_bytes'] / 2**20:.0f}",
                 "-" if "layout_bytes" not in row else f"{row['layout_bytes'] / 2**20:.0f}",
-                "-"
-                if row.get("solve_peak_rss_bytes") is None
-                else f"{row['solve_peak_rss_bytes'] / 2**20:.0f}",
+                *(
+                    "-" if row.get(key) is None else f"{row[key] / 2**20:.0f}"
+                    for key in ("solve_peak_rss_bytes", "run_peak_rss_bytes")
+                ),
             ]
         )
     header = [
@@ -465,6 +484,7 @@ def markdown(rows: list[dict]) -> str:
         "peak RSS MiB",
         "layout MiB",
         "solve peak RSS MiB",
+        "run peak RSS MiB",
     ]
     return markdown_table(header, table)
 

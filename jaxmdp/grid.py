@@ -128,7 +128,7 @@ class GridTransition:
         values are a static slice of it). Measured by ``bench/bench_layouts.py
         --neighbours``: on 2 CPU cores 1.7-2x faster per sweep than a shifted copy per move
         (XLA's CPU fusion writes each shifted copy out; at 10^6 states they outgrow the L3);
-        on an H100 about 6% slower in value_iteration's unrolled loop. Equal values; a sweep
+        on an H100 6-20% slower in value_iteration's unrolled loop. Equal values; a sweep
         can round differently (XLA contracts multiply-adds into FMAs per fusion)."""
         padded, (top, left) = _zero_padded(grid, self.moves)
         num_rows, num_cols = self.shape

@@ -81,7 +81,10 @@ def total_of(tree) -> jax.Array:
     return sum(jnp.sum(leaf.astype(jnp.float32)) for leaf in jax.tree.leaves(tree))
 
 
-def ours_scan(env, num_envs: int, num_steps: int):
+def ours_scan(env, num_envs: int, num_steps: int, rewards_per_env: bool = False):
+    """The env.step loop; its rewards summed over the batch every step, or with
+    ``rewards_per_env`` added up per env ([B] carry, one sum at the end: no reduction kernel
+    per step)."""
     params = env.default_params
 
     def run(key, states):
@@ -92,13 +95,14 @@ def ours_scan(env, num_envs: int, num_steps: int):
             obs, states, reward, *_ = jax.vmap(env.step, (0, 0, 0, None))(
                 keys, states, actions, params
             )
-            return (states, obs, total + jnp.sum(reward)), None
+            return (states, obs, total + (reward if rewards_per_env else jnp.sum(reward))), None
 
         obs = jax.vmap(lambda s: env.observation(s.qpos, s.qvel, params))(states)
+        total = jnp.zeros(num_envs if rewards_per_env else ())
         (states, obs, total), _ = jax.lax.scan(
-            body, (states, obs, jnp.zeros(())), jax.random.split(key, num_steps)
+            body, (states, obs, total), jax.random.split(key, num_steps)
         )
-        return total + total_of(states) + total_of(obs)
+        return jnp.sum(total) + total_of(states) + total_of(obs)
 
     return run
 
@@ -147,27 +151,10 @@ def ablation_scans(env, num_envs: int, num_steps: int) -> dict:
         )
         return states.replace(qpos=qpos, qvel=qvel), jnp.zeros(())
 
-    def rewards_per_env(key, states):
-        """env.step with its rewards added up per env ([B] carry, one sum at the end) instead
-        of summed over the batch every step: no reduction kernel per step."""
-
-        def body(carry, key):
-            states, obs, totals = carry
-            actions = jnp.clip(obs @ FEEDBACK, -1.0, 1.0)[:, None]
-            keys = jax.random.split(key, num_envs)
-            obs, states, reward, *_ = jax.vmap(env.step, (0, 0, 0, None))(
-                keys, states, actions, params
-            )
-            return (states, obs, totals + reward), None
-
-        obs = jax.vmap(lambda s: env.observation(s.qpos, s.qvel, params))(states)
-        (states, obs, totals), _ = jax.lax.scan(
-            body, (states, obs, jnp.zeros(num_envs)), jax.random.split(key, num_steps)
-        )
-        return jnp.sum(totals) + total_of(states) + total_of(obs)
-
     return {
-        "ablation: env.step, rewards added up per env (no per-step reduction)": rewards_per_env,
+        "ablation: env.step, rewards added up per env (no per-step reduction)": ours_scan(
+            env, num_envs, num_steps, rewards_per_env=True
+        ),
         "ablation: env.step, keys not split per step": scan(full_fixed_keys),
         "ablation: step_env (no reset, no time limit)": scan(step_env_only),
         "ablation: physics_step only": scan(physics_only),

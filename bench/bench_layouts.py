@@ -197,7 +197,6 @@ def bench_grid(sizes, sweeps: int) -> list[dict]:
     return rows
 
 
-# -- mdpax's De Moor perishable inventory ------------------------------------------------------
 def bench_neighbours(sizes, sweeps: int, rounds: int = 2) -> list[dict]:
     """The grid rows with ``GridTransition._neighbours`` forced to each implementation."""
     default = jaxmdp.GridTransition._neighbours
@@ -217,6 +216,7 @@ def bench_neighbours(sizes, sweeps: int, rounds: int = 2) -> list[dict]:
     return rows
 
 
+# -- mdpax's De Moor perishable inventory ------------------------------------------------------
 def _mdpax_solver(problem, discount, tol):
     from mdpax.solvers.value_iteration import ValueIteration
 

@@ -10,8 +10,9 @@ and 8. A row times the sweeps
 value_iteration made before the grid layout had its own optimality operator
 (bellman.optimality_backup on [S, A], no greedy extraction: a lower bound on the old path's
 time), and a last one a measured memory floor: ``v = 0.5 v + r`` on [S] arrays (12 bytes a
-state, the old operator's bytes), unroll 8, an optimization barrier per iteration (a GPU row:
-XLA's CPU pipeline drops the barrier and fuses the iterations into one pass).
+state; the old operator moves 14, these and two bool masks), unroll 8, an optimization
+barrier per iteration (a GPU row: XLA's CPU pipeline drops the barrier and fuses the
+iterations into one pass).
 mdpax rows (float64): seconds per sweep (steady state, compile apart) and seconds to
 convergence (mdpax ``max_diff`` stopping with epsilon = tol, so its V_k is within tol of V*;
 jaxmdp's span rule with the MacQueen midpoint, within tol of V*: the iteration counts differ),

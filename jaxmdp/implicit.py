@@ -307,8 +307,8 @@ def _attach_solution(mdp: MDP, solution: Any, policy_probs: jax.Array) -> Any:
 def _reuse_q_values(mdp: MDP, values: jax.Array, q_values: jax.Array) -> jax.Array:
     """``q_values``, which the solver computed as ``bellman.q_values(mdp, values)``, with that
     function's derivative in ``mdp`` and ``values``: the forward pass does not compute them a
-    second time (one ``expect`` of the layout per solve; 8% of value iteration's time on
-    bench/bench_scale.py's family at S = 10^5)."""
+    second time (one ``expect`` of the layout per solve; value iteration on
+    bench/bench_scale.py's family at S = 10^5, 2 cores: 130 -> 106 ms in one process)."""
     return q_values
 
 

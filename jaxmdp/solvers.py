@@ -234,7 +234,7 @@ def value_iteration(
         result, less loop overhead on a GPU, a longer compile). None (default): ``UNROLL``
         for the default backend, 8 on a GPU (one H100, open grids of 10^6 and 9 x 10^6
         states: 0.51-0.59x and 0.73-0.74x the time of 1 per sweep), 1 elsewhere (on XLA's CPU
-        backend the grid layout's unrolled sweeps ran 10-23x slower than 1; bench/RESULTS.md,
+        backend the grid layout's unrolled sweeps ran 4-23x slower than 1; bench/RESULTS.md,
         layouts).
       progress_every: report progress (a tqdm bar, :mod:`jaxmdp.progress`) every this many
         loop iterations (static; ``check_every`` sweeps each); None: no reports.

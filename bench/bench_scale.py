@@ -9,7 +9,8 @@ Each (library, size) runs in its own subprocess, so its peak RSS (VmHWM) is its 
 jaxmdp also the peak of each solve alone: VmHWM reset after the MDP is built, so the input
 arrays and their device copy do not count, the runtime, the layout and the solve do; the
 solvers before it in the process hand their freed heap back first, ``malloc_trim``; "solve
-peak" covers compile and runs, "run peak" the runs of the compiled solver only); every
+peak" covers compile and runs, "run peak" the runs of the compiled solver only, after the
+compiler's freed heap went back too, with one solution alive at a time); every
 subprocess draws the same MDP from the same seeds (in chunks of 10^5 states, float32/int32
 straight away, so drawing adds no float64 copy). Rows:
 
@@ -190,10 +191,13 @@ def worker_jaxmdp(num_states: int, reference: str | None, one_core: bool = False
         compiled = jax.jit(solve).lower(mdp).compile()
         compile_s = time.perf_counter() - start
         compile_peak = peak_rss_bytes()
+        gc.collect()
+        release_freed_heap()  # what the compiler freed is not the solve's
         reset_peak_rss()
-        block(compiled(mdp))
+        solution = block(compiled(mdp))
         times = []
         for _ in range(3):
+            solution = None  # one solution alive at a time, as in a single solve
             start = time.perf_counter()
             solution = block(compiled(mdp))
             times.append(time.perf_counter() - start)

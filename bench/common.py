@@ -99,13 +99,15 @@ def time_python(fn: Callable, *args, repeats: int = 3) -> float:
 
 
 def write_result(suite: str, rows: list[dict], markdown: str, extra: dict | None = None) -> Path:
-    """Writes results/<date>-<suite>-<device>.json (and a copy under $OUT when set).
+    """Writes results/<date>-<suite>-<device>.json (and a copy under $OUT when set); where
+    that file exists, the name ends in the time of day (UTC) instead of replacing it.
 
     ``markdown`` is this run's table for bench/RESULTS.md (see bench/render_results.py).
     """
+    now = datetime.datetime.now(datetime.timezone.utc)
     payload = {
         "suite": suite,
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date": now.isoformat(timespec="seconds"),
         "device": device_name(),
         "platform": jax.devices()[0].platform,
         "versions": versions(),
@@ -113,7 +115,10 @@ def write_result(suite: str, rows: list[dict], markdown: str, extra: dict | None
         "markdown": markdown,
         **(extra or {}),
     }
-    name = f"{datetime.date.today().isoformat()}-{suite}-{device_slug()}.json"
+    name = f"{now.date().isoformat()}-{suite}-{device_slug()}"
+    if (RESULTS_DIR / f"{name}.json").exists():  # an earlier run of the day keeps its file
+        name += now.strftime("-%H%M")
+    name += ".json"
     targets = [RESULTS_DIR]
     if os.environ.get("OUT"):
         targets.append(Path(os.environ["OUT"]))

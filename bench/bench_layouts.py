@@ -19,19 +19,28 @@ jaxmdp's span rule with the MacQueen midpoint, within tol of V*: the iteration c
 and ||V - V_mdpax||_inf of each jaxmdp layout. mdpax per sweep: one ``_iteration_step``
 (its jitted, pmapped sweep); jaxmdp per sweep: (T(2k sweeps) - T(k sweeps)) / k.
 
-Usage: python bench/bench_layouts.py [--quick] [--grid-only | --neighbours] [--grid-sizes N ...]
-  [--sweeps N] [--out DIR]
+Usage: python bench/bench_layouts.py [--quick] [--grid-only | --neighbours | --policies]
+  [--grid-sizes N ...] [--sweeps N] [--rounds N] [--out DIR]
   --quick: CPU sizes (grids 300 and 1000, 20 sweeps; max_useful_life 2 and 3, discount 0.9);
   full: grids 1000 and 3000 (10^6 and 9 x 10^6 states), 200 sweeps; max_useful_life 2 .. 5,
   discount 0.99. --grid-sizes and --sweeps override the grid rows' sizes and sweep count.
   --neighbours: only the grid rows, run with each of the grid layout's two neighbour
   implementations forced in turn (the CPU's one zero-padded copy, a GPU's shifted copy per
   move), two alternating rounds in one process (suite ``layouts_neighbours``).
+  --policies: policy evaluation (iterative, of value iteration's greedy policy), MPI and PI
+  (iterative) to tol 1e-3, whole-solve seconds (median of 3), with a policy's chain through
+  the layout's ``restrict`` against the chain that mixes the full expect (the anchor:
+  ``restrict`` removed, what the solvers did before it; on grids with the platform's own
+  neighbour implementation), in alternating rounds (``--rounds``, default 2; suite
+  ``layouts_policies``): on the open grids, each under both neighbour implementations, and
+  on a lost-sales inventory on the structured layout (S = 10^6; ``--quick`` 2 x 10^4;
+  A = 8, E = 16).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import os
 import sys
@@ -217,6 +226,146 @@ def bench_neighbours(sizes, sweeps: int, rounds: int = 2) -> list[dict]:
     return rows
 
 
+#: The policy solvers of ``--policies``: (row name, solve(mdp, policy) -> values).
+POLICY_SOLVERS = {
+    "policy_evaluation(iterative, tol=1e-3)": lambda mdp, policy: (
+        jaxmdp.policy_evaluation(mdp, policy, method="iterative", tol=1e-3).values
+    ),
+    "modified_policy_iteration(tol=1e-3)": lambda mdp, policy: (
+        jaxmdp.modified_policy_iteration(mdp, tol=1e-3).values
+    ),
+    "policy_iteration(iterative, tol=1e-3)": lambda mdp, policy: (
+        jaxmdp.policy_iteration(mdp, method="iterative", tol=1e-3).values
+    ),
+}
+
+
+MIXING_CHAIN = "mixing expect (before restrict)"
+RESTRICTED_CHAIN = "restrict (one action per state)"
+
+
+@contextlib.contextmanager
+def _without_restrict(layout_class):
+    """``layout_class`` as it was before ``restrict``: a policy's chain mixes the full
+    ``expect`` [S, A] with one-hot probabilities (the anchor of ``--policies``)."""
+    restrict = layout_class.restrict
+    del layout_class.restrict
+    jax.clear_caches()
+    try:
+        yield
+    finally:
+        layout_class.restrict = restrict
+        jax.clear_caches()
+
+
+def _time_policy_solvers(mdp, policy, chain: str, round_index: int, fields: dict) -> list[dict]:
+    """One row per POLICY_SOLVERS entry, with ``chain`` (MIXING_CHAIN: restrict removed)."""
+    rows = []
+    jax.clear_caches()  # no trace of the other chain is reused
+    mixing = _without_restrict(type(mdp.transition)) if chain == MIXING_CHAIN else None
+    with mixing or contextlib.nullcontext():
+        for name, solve in POLICY_SOLVERS.items():
+            timing = time_compiled(solve, mdp, policy, repeats=3)
+            values = None  # compared once, in the first round
+            if round_index == 0:
+                values = np.asarray(jax.jit(solve)(mdp, policy))
+            rows.append(
+                {
+                    "bench": "policies",
+                    **fields,
+                    "solver": name,
+                    "chain": chain,
+                    "round": round_index,
+                    "states": mdp.num_states,
+                    "seconds": timing["seconds"],
+                    "min_s": timing["min_s"],
+                    "compile_s": timing["compile_s"],
+                    "values": values,
+                }
+            )
+            print({k: v for k, v in rows[-1].items() if k != "values"}, flush=True)
+    return rows
+
+
+def inventory_mdp(num_states: int, num_actions: int = 8, num_events: int = 16):
+    """A lost-sales inventory on the structured layout (``MDP.from_function``): stock 0 ..
+    S - 1, order 0 .. A - 1 units, demand 0 .. E - 1 units with weights that grow with the
+    stock on the shelf; price 3 and cost 1 a unit, holding 1 for a full shelf, all in units
+    of the largest sale's revenue, so that |V| <= 20 resolves tol 1e-3 in float32; discount
+    0.95."""
+    capacity = num_states - 1
+    base = 1.0 + jnp.arange(num_events, dtype=jnp.float32)[::-1]
+
+    def weights(stock):
+        return base + stock / capacity * jnp.arange(num_events, dtype=jnp.float32)
+
+    def step(state, action, event):
+        available = jnp.minimum(state[0] + action[0], capacity)
+        sold = jnp.minimum(event[0], available)
+        cost = 1.0 * action[0] + available / capacity
+        reward = (3.0 * sold - cost) / (3.0 * (num_events - 1))
+        return (available - sold).astype(jnp.int32), reward.astype(jnp.float32)
+
+    def event_prob(state, action, event):
+        w = weights(state[0])
+        return w[event[0]] / jnp.sum(w)
+
+    return jaxmdp.MDP.from_function(
+        jnp.arange(num_states)[:, None],
+        jnp.arange(num_actions)[:, None],
+        jnp.arange(num_events)[:, None],
+        step,
+        event_prob,
+        0.95,
+    )
+
+
+def bench_policies(grid_sizes, inventory_states: int, rounds: int) -> list[dict]:
+    """Policy evaluation, MPI and PI with the chain through ``restrict`` against the mixing
+    chain, in alternating rounds: open grids (each neighbour implementation) and a
+    structured inventory."""
+    rows = []
+    default = jaxmdp.GridTransition._neighbours
+    try:
+        for size in grid_sizes:
+            env = envs.make(f"GridWorld-Open-{size}")
+            mdp = env.to_mdp(env.default_params)
+            policy = jax.jit(lambda m: jaxmdp.value_iteration(m, tol=1e-3).policy)(mdp)
+            for round_index in range(rounds):
+                for neighbours in NEIGHBOURS:
+                    jaxmdp.GridTransition._neighbours = getattr(jaxmdp.GridTransition, neighbours)
+                    fields = {"problem": f"GridWorld-Open-{size}", "neighbours": neighbours}
+                    for chain in (MIXING_CHAIN, RESTRICTED_CHAIN):
+                        rows += _time_policy_solvers(mdp, policy, chain, round_index, fields)
+            del mdp
+    finally:
+        jaxmdp.GridTransition._neighbours = default
+        jax.clear_caches()
+    mdp = inventory_mdp(inventory_states)
+    policy = jax.jit(lambda m: jaxmdp.value_iteration(m, tol=1e-3).policy)(mdp)
+    fields = {"problem": "inventory (from_function, A = 8, E = 16)", "neighbours": "-"}
+    for round_index in range(rounds):
+        for chain in (MIXING_CHAIN, RESTRICTED_CHAIN):
+            rows += _time_policy_solvers(mdp, policy, chain, round_index, fields)
+    # The anchor: the mixing chain (on grids with this platform's neighbours), the solvers
+    # before restrict.
+    platform = NEIGHBOURS[0] if jax.devices()[0].platform == "cpu" else NEIGHBOURS[1]
+    anchors = {}
+    for row in rows:
+        if row["chain"] == MIXING_CHAIN and row["neighbours"] in (platform, "-"):
+            anchors[row["problem"], row["solver"], row["round"]] = row
+    for row in rows:  # x against the anchor of the same problem, solver and round
+        anchor = anchors[row["problem"], row["solver"], row["round"]]
+        row["x_anchor"] = row["seconds"] / anchor["seconds"]
+        first = anchors[row["problem"], row["solver"], 0]["values"]
+        row["max_abs_diff_vs_anchor"] = (
+            None if row["values"] is None else float(np.max(np.abs(row["values"] - first)))
+        )
+    for row in rows:
+        del row["values"]
+    return rows
+
+
 # -- mdpax's De Moor perishable inventory ------------------------------------------------------
 def _mdpax_solver(problem, discount, tol):
     from mdpax.solvers.value_iteration import ValueIteration
@@ -327,13 +476,38 @@ def main() -> None:
     parser.add_argument(
         "--neighbours", action="store_true", help="grid rows with each neighbour implementation"
     )
-    parser.add_argument("--grid-sizes", type=int, nargs="+", help="grid side lengths")
+    parser.add_argument(
+        "--policies",
+        action="store_true",
+        help="policy evaluation, MPI and PI on grids: restrict's chain against the mixing one",
+    )
+    parser.add_argument(
+        "--grid-sizes", type=int, nargs="*", help="grid side lengths (none: no grid rows)"
+    )
     parser.add_argument("--sweeps", type=int, help="sweeps per grid row")
+    parser.add_argument("--rounds", type=int, default=2, help="--policies: alternating rounds")
     args = parser.parse_args()
     if args.out:
         os.environ["OUT"] = args.out
-    grid_sizes = args.grid_sizes or ((300, 1000) if args.quick else (1000, 3000))
+    grid_sizes = args.grid_sizes
+    if grid_sizes is None:
+        grid_sizes = (300, 1000) if args.quick else (1000, 3000)
     sweeps = args.sweeps or (20 if args.quick else 200)
+    if args.policies:
+        rows = bench_policies(grid_sizes, 20_000 if args.quick else 1_000_000, args.rounds)
+        table = markdown_table(
+            ["problem", "states", "solver", "round", "neighbours", "chain", "s", "x anchor"]
+            + ["max |dV|"],
+            [
+                [r["problem"], r["states"], r["solver"], r["round"], r["neighbours"], r["chain"]]
+                + [r["seconds"], r["x_anchor"], r["max_abs_diff_vs_anchor"]]
+                for r in rows
+            ],
+        )
+        suffix = "-quick" if args.quick else ""
+        print(table)
+        print(write_result(f"layouts_policies{suffix}", rows, table))
+        return
     if args.neighbours:
         rows = bench_neighbours(grid_sizes, sweeps)
         table = markdown_table(

@@ -168,17 +168,22 @@ class GridTransition:
         # Absorbing cells see themselves under every action: one select per action on the
         # mixture instead of one per move.
         landed = self.neighbours(grid, absorbing=False)
-        prob = self.move_prob.astype(grid.dtype)
         result = []
         for a in range(self.num_actions):
-            first, *rest = self._moves_of(a)
-            mixed = prob[a, first] * landed[first]
-            for m in rest:
-                mixed = mixed + prob[a, m] * landed[m]
+            mixed = self._mixture(landed, a, grid.dtype)
             if self.absorbing is not None:
                 mixed = jnp.where(self.absorbing, grid, mixed)
             result.append(mixed)
         return result
+
+    def _mixture(self, landed: list[jax.Array], action: int, dtype: Any) -> jax.Array:
+        """sum_m move_prob[action, m] landed[m], over the action's support, in move order."""
+        prob = self.move_prob.astype(dtype)
+        first, *rest = self._moves_of(action)
+        mixed = prob[action, first] * landed[first]
+        for m in rest:
+            mixed = mixed + prob[action, m] * landed[m]
+        return mixed
 
     def optimality_operator(
         self, reward: jax.Array, discount: jax.Array, terminal: jax.Array, action_mask: jax.Array
@@ -237,6 +242,12 @@ class GridTransition:
                 total = total + jnp.where(stays, mass, 0.0)
             total = total + _shifted(moving, (-move[0], -move[1]), 0)
         return self.to_states(total)
+
+    def restrict(self, actions: jax.Array) -> ChosenMoves:
+        """actions [S] int -> the chain under them (:class:`ChosenMoves`): its ``expect``
+        reads the values and one small integer per cell, not an [S, A] mixture."""
+        dtype = jnp.int8 if self.num_actions <= jnp.iinfo(jnp.int8).max else jnp.int32
+        return ChosenMoves(self, self.to_grid(jnp.asarray(actions).astype(dtype)))
 
     @jax.jit
     def successors(self) -> jax.Array:
@@ -347,6 +358,50 @@ jax.tree_util.register_dataclass(
     data_fields=["move_prob", "wall", "absorbing", "state_cell", "cell_state"],
     meta_fields=["shape", "moves", "support"],
 )
+
+
+@dataclasses.dataclass(frozen=True)
+class ChosenMoves:
+    """The chain of a :class:`GridTransition` under one action per state
+    (:meth:`GridTransition.restrict`), with ``expect(values [S]) -> [S, 1]``.
+
+    Attributes:
+      layout: the grid layout.
+      action_grid: [R, C] int8 (int32 past 127 actions) chosen action of each cell, 0 at walls.
+
+    A policy evaluation sweep reads the values, this grid and the masks: each action's move
+    mixture is formed and the chosen one selected per cell, so no [S, A] array is made. The
+    result equals ``layout.expect(values)`` at the chosen actions (the same products and sums
+    in the same order; on the CPU XLA may contract them into FMAs differently, an ulp).
+    """
+
+    layout: GridTransition
+    action_grid: jax.Array
+
+    @property
+    def num_states(self) -> int:
+        return self.layout.num_states
+
+    @property
+    def num_actions(self) -> int:
+        return 1
+
+    def expect(self, values: jax.Array) -> jax.Array:
+        """values [S] -> [S, 1]: E[values(s') | s, chosen action]."""
+        layout = self.layout
+        grid = layout.to_grid(values)
+        landed = layout.neighbours(grid, absorbing=False)
+        chosen = layout._mixture(landed, 0, grid.dtype)
+        for a in range(1, layout.num_actions):
+            chosen = jnp.where(
+                self.action_grid == a, layout._mixture(landed, a, grid.dtype), chosen
+            )
+        if layout.absorbing is not None:
+            chosen = jnp.where(layout.absorbing, grid, chosen)
+        return layout.to_states(chosen)[..., None]
+
+
+jax.tree_util.register_dataclass(ChosenMoves, data_fields=["layout", "action_grid"], meta_fields=[])
 
 
 def _draw_move(key: jax.Array, move_prob: jax.Array, shape: tuple[int, ...]) -> jax.Array:

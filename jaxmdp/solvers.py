@@ -365,9 +365,10 @@ class _Chain:
     """The Markov chain of one policy on a layout: ``expect(values [S]) -> [S]`` =
     sum_s' P_pi(s, s') values(s'), and ``reward [S]`` = R_pi, both 0 on terminal states.
 
-    For a deterministic policy on a layout with ``restrict`` (dense, sparse) the chain keeps
-    only the chosen action's rows (dense [S, 1, S], sparse :class:`jaxmdp.mdp.ChosenRows`
-    [S, K]), so a product reads 1/A of the layout; for
+    For a deterministic policy on a layout with ``restrict`` (dense, sparse, grid) the chain
+    keeps only the chosen action's rows (dense [S, 1, S], sparse :class:`jaxmdp.mdp.ChosenRows`
+    [S, K]), so a product reads 1/A of the layout, or on a grid the chosen action of each cell
+    (:class:`jaxmdp.grid.ChosenMoves`), so a product makes no [S, A] array; for
     probabilities (or layouts without ``restrict``) it mixes ``expect`` over actions.
     """
 

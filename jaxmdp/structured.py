@@ -110,11 +110,27 @@ class StructuredTransition:
         next_state, reward = per_event(self._scalar_step)(rows, self.actions, self.events)
         prob = per_event(self._scalar_prob)(rows, self.actions, self.events)
         dtype = float_dtype()
-        next_state = jnp.asarray(next_state)
-        if self.absorbing is not None:
-            stays = self.absorbing[state][:, None, None]
-            next_state = jnp.where(stays, state[:, None, None], next_state)
+        next_state = self._stay_absorbed(state[:, None, None], jnp.asarray(next_state))
         return state, next_state, jnp.asarray(prob, dtype), jnp.asarray(reward, dtype)
+
+    def chosen_block(self, start: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """:meth:`block` at one action per state: ``action [B]`` int indices ->
+        (next_state [B, E] int32-like, prob [B, E]); B E evaluations instead of B A E."""
+        state = jnp.minimum(start + jnp.arange(self.batch_size), self.num_states - 1)
+        rows, columns = self.states[state], self.actions[action]
+
+        def per_event(fn):
+            return jax.vmap(jax.vmap(fn, (None, None, 0)), (0, 0, None))
+
+        next_state, _ = per_event(self._scalar_step)(rows, columns, self.events)
+        prob = per_event(self._scalar_prob)(rows, columns, self.events)
+        next_state = self._stay_absorbed(state[:, None], jnp.asarray(next_state))
+        return next_state, jnp.asarray(prob, float_dtype())
+
+    def _stay_absorbed(self, state: jax.Array, next_state: jax.Array) -> jax.Array:
+        if self.absorbing is None:
+            return next_state
+        return jnp.where(self.absorbing[state], state, next_state)
 
     def _scalar_step(self, state, action, event):
         next_state, reward = self.step(state, action, event)
@@ -237,6 +253,13 @@ class StructuredTransition:
 
         return self._per_block(one).astype(jnp.int32)
 
+    def restrict(self, actions: jax.Array) -> ChosenActions:
+        """actions [S] int -> the chain under them (:class:`ChosenActions`): its ``expect``
+        evaluates the functions at each state's chosen action only (S E evaluations, not
+        S A E), in blocks of A times as many states (as many evaluations per block)."""
+        batch_size = min(self.batch_size * self.num_actions, self.num_states)
+        return ChosenActions(self.replace(batch_size=batch_size), jnp.asarray(actions, jnp.int32))
+
     def self_loops(self, states: jax.Array) -> StructuredTransition:
         """The layout with every action of ``states [S] bool`` returning to its state."""
         chosen = jnp.asarray(states, bool)
@@ -260,6 +283,48 @@ jax.tree_util.register_dataclass(
     data_fields=["states", "actions", "events", "absorbing"],
     meta_fields=["step", "event_prob", "batch_size"],
 )
+
+
+@dataclasses.dataclass(frozen=True)
+class ChosenActions:
+    """The chain of a :class:`StructuredTransition` under one action per state
+    (:meth:`StructuredTransition.restrict`), with ``expect(values [S]) -> [S, 1]``.
+
+    Attributes:
+      layout: the structured layout, with blocks of A times its states.
+      actions: [S] int32 chosen action index of each state.
+
+    Each ``expect`` evaluates ``step`` and ``event_prob`` at the chosen actions, in the
+    layout's blocks of states: 1/A of the evaluations of ``layout.expect``, whose value at the
+    chosen actions it equals (the same evaluations, summed over events in the same order).
+    """
+
+    layout: StructuredTransition
+    actions: jax.Array
+
+    @property
+    def num_states(self) -> int:
+        return self.layout.num_states
+
+    @property
+    def num_actions(self) -> int:
+        return 1
+
+    def expect(self, values: jax.Array) -> jax.Array:
+        """values [S] -> [S, 1]: E[values(s') | s, chosen action]."""
+        layout = self.layout
+        values = jnp.asarray(values)
+        padded = layout._padded(self.actions)  # action 0 past the last state
+
+        def one(start):
+            action = jax.lax.dynamic_slice_in_dim(padded, start, layout.batch_size)
+            next_state, prob = layout.chosen_block(start, action)
+            return jnp.sum(prob.astype(values.dtype) * values[next_state], axis=-1)
+
+        return layout._per_block(one)[..., None]
+
+
+jax.tree_util.register_dataclass(ChosenActions, data_fields=["layout", "actions"], meta_fields=[])
 
 
 def _check_signatures(layout: StructuredTransition) -> None:

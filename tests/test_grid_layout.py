@@ -188,6 +188,65 @@ def test_optimality_operator_equals_the_generic_backup(x64):
     np.testing.assert_array_equal(solution.policy, expected.policy)
 
 
+@pytest.mark.parametrize("neighbours", ["_padded_neighbours", "_shifted_neighbours"])
+def test_a_policy_chain_equals_the_chosen_expectations_and_the_dense_solvers(
+    x64, neighbours, monkeypatch
+):
+    """``restrict`` (the chain of one action per state, what policy evaluation, MPI and PI
+    sweep with) on walls, general moves with a static support, an absorbing cell and terminal
+    states, under each neighbour implementation (the CPU's and a GPU's): its expect equals the
+    full expect at the chosen actions (1e-12, also under vmap over policies), and policy
+    evaluation (exact and iterative), MPI and PI on the grid layout equal the dense layout's."""
+    monkeypatch.setattr(GridTransition, "_neighbours", getattr(GridTransition, neighbours))
+    wall = np.zeros((5, 6), bool)
+    wall[1, 2] = wall[3, 3] = wall[0, 5] = True
+    absorbing = np.zeros_like(wall)
+    absorbing[4, 0] = True
+    moves = ((0, 0), (-1, 1), (2, 0), (1, -2), (0, -1))
+    move_prob = np.array(
+        [[0.1, 0.4, 0.2, 0.3, 0.0], [0.25, 0.0, 0.25, 0.25, 0.25], [0, 0, 0, 0, 1]]
+    )
+    num_states = int((~wall).sum())
+    rng = np.random.default_rng(7)
+    mdp = jaxmdp.MDP.from_grid(
+        wall,
+        move_prob,
+        rng.normal(size=(num_states, 3)),
+        0.9,
+        moves=moves,
+        absorbing=absorbing,
+        support=((0, 1, 2, 3), (0, 2, 3, 4), (4,)),
+        terminal=np.arange(num_states) % 9 == 4,
+    )
+    values = jnp.asarray(rng.normal(size=num_states))
+    policies = jnp.asarray(rng.integers(0, 3, size=(4, num_states)))
+
+    def chain_and_full(policy):
+        chosen = mdp.transition.restrict(policy).expect(values)
+        return chosen, jnp.take_along_axis(mdp.expect(values), policy[:, None], axis=1)
+
+    chosen, full = jax.jit(chain_and_full)(policies[0])
+    assert chosen.shape == (num_states, 1)
+    np.testing.assert_allclose(chosen, full, rtol=0, atol=1e-12)
+    chosen, full = jax.jit(jax.vmap(chain_and_full))(policies)
+    np.testing.assert_allclose(chosen, full, rtol=0, atol=1e-12)
+
+    dense = mdp.replace(transition=jaxmdp.DenseTransition(mdp.transition.to_dense()))
+    for method in ("exact", "iterative"):
+        ours, theirs = (
+            jaxmdp.policy_evaluation(m, policies[1], method=method, tol=1e-10).values
+            for m in (mdp, dense)
+        )
+        np.testing.assert_allclose(ours, theirs, atol=1e-8)
+    for solve in (
+        lambda m: jaxmdp.modified_policy_iteration(m, tol=1e-10),
+        lambda m: jaxmdp.policy_iteration(m, method="iterative", tol=1e-10),
+    ):
+        ours, theirs = solve(mdp), solve(dense)
+        np.testing.assert_allclose(ours.values, theirs.values, atol=1e-8)
+        np.testing.assert_array_equal(ours.policy, theirs.policy)
+
+
 def test_sampling_frequencies_match_the_transition(x64):
     """sample_all and sample draw s' with the probabilities of to_dense (20000 draws per
     pair; the binomial standard error is at most 0.0036, the tolerance 0.02)."""

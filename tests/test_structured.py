@@ -5,6 +5,8 @@ event)."""
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,7 +14,7 @@ import pytest
 
 import jaxmdp
 from jaxmdp import envs, td
-from jaxmdp.structured import StructuredTransition
+from jaxmdp.structured import ChosenActions, StructuredTransition
 
 # A lost-sales inventory (Puterman 1994, 3.2.1, with state-dependent demand): stock 0 .. 5,
 # order 0 .. 2 units, demand 0 .. 3 units; price 3, unit cost 1, holding 0.2 per unit held.
@@ -126,6 +128,52 @@ def test_solvers_on_the_structured_layout_match_numpy(x64):
     v_pi = np.linalg.solve(np.eye(mdp.num_states) - DISCOUNT * p_pi, (uniform * reward).sum(1))
     evaluated = jaxmdp.policy_evaluation(mdp, uniform, method="iterative", tol=1e-9)
     np.testing.assert_allclose(evaluated.values, v_pi, atol=1e-6)
+
+
+def test_a_policy_chain_equals_the_chosen_expectations_and_numpy(x64):
+    """``restrict`` (one action per state, what policy evaluation, MPI and PI sweep with),
+    with absorbing states, and its chain over blocks whose last one is half padding: the
+    chain's expect equals the full expect at the chosen actions (1e-12, also under vmap over
+    policies); policy evaluation of a deterministic policy equals numpy's linear solve and
+    policy iteration numpy's optimum."""
+    mdp = structured()
+    rng = np.random.default_rng(4)
+    values = jnp.asarray(rng.normal(size=mdp.num_states))
+    policies = jnp.asarray(rng.integers(0, 3, size=(5, mdp.num_states)))
+    absorbing = mdp.transition.self_loops(jnp.arange(mdp.num_states) % 4 == 1)
+    chains = {
+        "restrict": lambda transition, policy: transition.restrict(policy),
+        "blocks of 4 states": lambda transition, policy: ChosenActions(transition, policy),
+    }
+
+    def chain_and_full(transition, policy, chain):
+        chosen = chains[chain](transition, policy).expect(values)
+        return chosen, jnp.take_along_axis(transition.expect(values), policy[:, None], axis=1)
+
+    for transition in (mdp.transition, absorbing):
+        for chain in chains:
+            one = jax.jit(functools.partial(chain_and_full, chain=chain))
+            chosen, full = one(transition, policies[0])
+            assert chosen.shape == (mdp.num_states, 1)
+            np.testing.assert_allclose(chosen, full, rtol=0, atol=1e-12, err_msg=chain)
+            chosen, full = jax.jit(jax.vmap(one, (None, 0)))(transition, policies)
+            np.testing.assert_allclose(chosen, full, rtol=0, atol=1e-12, err_msg=chain)
+
+    next_state, prob, reward = sparse_by_loops()
+    dense = np.asarray(
+        jaxmdp.MDP.from_sparse(next_state, prob, reward, DISCOUNT).to_dense().transition.prob
+    )
+    policy = np.asarray(policies[1])
+    states = np.arange(mdp.num_states)
+    v_pi = np.linalg.solve(
+        np.eye(mdp.num_states) - DISCOUNT * dense[states, policy], reward[states, policy]
+    )
+    evaluated = jaxmdp.policy_evaluation(mdp, policy, method="iterative", tol=1e-10)
+    np.testing.assert_allclose(evaluated.values, v_pi, atol=1e-8)
+    v_star = numpy_value_iteration(dense, reward)
+    solution = jaxmdp.policy_iteration(mdp, method="iterative", tol=1e-10)
+    np.testing.assert_allclose(solution.values, v_star, atol=1e-8)
+    np.testing.assert_array_equal(solution.policy, (reward + DISCOUNT * dense @ v_star).argmax(1))
 
 
 def test_sampling_and_q_learning_through_from_mdp(x64):

@@ -19,6 +19,23 @@ from jaxmdp.grid import COMPASS_MOVES, GridTransition, grid_transition
 sys.path.insert(0, os.path.dirname(__file__))
 import reference_mdps  # noqa: E402
 
+# The general case of several tests: diagonal, two-cell and knight moves (and staying put) on
+# a 5 x 6 grid with walls and one absorbing cell; action 2 always stays.
+GENERAL_MOVES = ((0, 0), (-1, 1), (2, 0), (1, -2), (0, -1))
+GENERAL_MOVE_PROB = np.array(
+    [[0.1, 0.4, 0.2, 0.3, 0.0], [0.25, 0.0, 0.25, 0.25, 0.25], [0, 0, 0, 0, 1]]
+)
+
+
+def _walls_and_absorbing(walls=((1, 2), (3, 3), (0, 5))):
+    """(wall [5, 6] bool, absorbing [5, 6] bool: the cell (4, 0))."""
+    wall = np.zeros((5, 6), bool)
+    for cell in walls:
+        wall[cell] = True
+    absorbing = np.zeros_like(wall)
+    absorbing[4, 0] = True
+    return wall, absorbing
+
 
 def _dense_by_loops(wall, moves, move_prob, absorbing):
     """P [S, A, S] of a grid layout built cell by cell (independent of jaxmdp.grid)."""
@@ -66,14 +83,8 @@ def test_grid_layout_equals_sparse_dense_and_the_textbook(x64):
 def test_general_moves_operations_equal_the_dense_matrix(x64):
     """Diagonal, two-cell and knight moves with walls and an absorbing cell: expect, push,
     policy_matrix, to_dense and self_loops equal the dense layout built by loops."""
-    wall = np.zeros((5, 6), bool)
-    wall[1, 2] = wall[3, 3] = wall[0, 5] = True
-    absorbing = np.zeros_like(wall)
-    absorbing[4, 0] = True
-    moves = ((0, 0), (-1, 1), (2, 0), (1, -2), (0, -1))
-    move_prob = np.array(
-        [[0.1, 0.4, 0.2, 0.3, 0.0], [0.25, 0.0, 0.25, 0.25, 0.25], [0, 0, 0, 0, 1]]
-    )
+    wall, absorbing = _walls_and_absorbing()
+    moves, move_prob = GENERAL_MOVES, GENERAL_MOVE_PROB
     layout = grid_transition(wall, move_prob, moves=moves, absorbing=absorbing)
     dense = _dense_by_loops(wall, moves, move_prob, absorbing)
     reference = jaxmdp.DenseTransition(jnp.asarray(dense))
@@ -120,11 +131,7 @@ def test_both_neighbour_implementations_land_on_the_same_values(case):
     if case == "open compass":
         wall, moves, absorbing = np.zeros((4, 7), bool), COMPASS_MOVES, None
     else:
-        wall = np.zeros((5, 6), bool)
-        wall[1, 2] = wall[3, 3] = wall[0, 5] = True
-        absorbing = np.zeros_like(wall)
-        absorbing[4, 0] = True
-        moves = ((0, 0), (-1, 1), (2, 0), (1, -2), (0, -1))
+        (wall, absorbing), moves = _walls_and_absorbing(), GENERAL_MOVES
     move_prob = np.full((2, len(moves)), 1.0 / len(moves))
     layout = grid_transition(wall, move_prob, moves=moves, absorbing=absorbing)
     values = jnp.asarray(np.random.default_rng(5).normal(size=layout.num_states), jnp.float32)
@@ -146,14 +153,8 @@ def test_optimality_operator_equals_the_generic_backup(x64):
     value_iteration sweeps with) equals bellman.optimality_backup on walls, general moves,
     an absorbing cell, terminal states and an action mask (float64, 1e-12), also under vmap
     over a batch of rewards, and value_iteration through it equals the dense layout's."""
-    wall = np.zeros((5, 6), bool)
-    wall[1, 2] = wall[3, 3] = True
-    absorbing = np.zeros_like(wall)
-    absorbing[4, 0] = True
-    moves = ((0, 0), (-1, 1), (2, 0), (1, -2), (0, -1))
-    move_prob = np.array(
-        [[0.1, 0.4, 0.2, 0.3, 0.0], [0.25, 0.0, 0.25, 0.25, 0.25], [0, 0, 0, 0, 1]]
-    )
+    wall, absorbing = _walls_and_absorbing(walls=((1, 2), (3, 3)))
+    moves, move_prob = GENERAL_MOVES, GENERAL_MOVE_PROB
     num_states = int((~wall).sum())
     rng = np.random.default_rng(3)
     mask = rng.uniform(size=(num_states, 3)) < 0.6
@@ -198,14 +199,8 @@ def test_a_policy_chain_equals_the_chosen_expectations_and_the_dense_solvers(
     full expect at the chosen actions (1e-12, also under vmap over policies), and policy
     evaluation (exact and iterative), MPI and PI on the grid layout equal the dense layout's."""
     monkeypatch.setattr(GridTransition, "_neighbours", getattr(GridTransition, neighbours))
-    wall = np.zeros((5, 6), bool)
-    wall[1, 2] = wall[3, 3] = wall[0, 5] = True
-    absorbing = np.zeros_like(wall)
-    absorbing[4, 0] = True
-    moves = ((0, 0), (-1, 1), (2, 0), (1, -2), (0, -1))
-    move_prob = np.array(
-        [[0.1, 0.4, 0.2, 0.3, 0.0], [0.25, 0.0, 0.25, 0.25, 0.25], [0, 0, 0, 0, 1]]
-    )
+    wall, absorbing = _walls_and_absorbing()
+    moves, move_prob = GENERAL_MOVES, GENERAL_MOVE_PROB
     num_states = int((~wall).sum())
     rng = np.random.default_rng(7)
     mdp = jaxmdp.MDP.from_grid(

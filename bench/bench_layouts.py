@@ -479,7 +479,8 @@ def main() -> None:
     parser.add_argument(
         "--policies",
         action="store_true",
-        help="policy evaluation, MPI and PI on grids: restrict's chain against the mixing one",
+        help="policy evaluation, MPI and PI on grids and a structured inventory: restrict's "
+        "chain against the mixing one",
     )
     parser.add_argument(
         "--grid-sizes", type=int, nargs="*", help="grid side lengths (none: no grid rows)"

@@ -365,11 +365,13 @@ class _Chain:
     """The Markov chain of one policy on a layout: ``expect(values [S]) -> [S]`` =
     sum_s' P_pi(s, s') values(s'), and ``reward [S]`` = R_pi, both 0 on terminal states.
 
-    For a deterministic policy on a layout with ``restrict`` (dense, sparse, grid) the chain
-    keeps only the chosen action's rows (dense [S, 1, S], sparse :class:`jaxmdp.mdp.ChosenRows`
-    [S, K]), so a product reads 1/A of the layout, or on a grid the chosen action of each cell
-    (:class:`jaxmdp.grid.ChosenMoves`), so a product makes no [S, A] array; for
-    probabilities (or layouts without ``restrict``) it mixes ``expect`` over actions.
+    For a deterministic policy on a layout with ``restrict`` (every layout of the package) the
+    chain keeps only the chosen action: the rows of a dense or sparse layout (dense [S, 1, S],
+    sparse :class:`jaxmdp.mdp.ChosenRows` [S, K]), so a product reads 1/A of the layout; on a
+    grid each cell's action (:class:`jaxmdp.grid.ChosenMoves`), so a product makes no [S, A]
+    array; on the structured layout its functions at those actions only
+    (:class:`jaxmdp.structured.ChosenActions`, 1/A of the evaluations). For probabilities (or
+    layouts without ``restrict``) it mixes ``expect`` over actions.
     """
 
     mdp: MDP

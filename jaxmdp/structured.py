@@ -115,7 +115,7 @@ class StructuredTransition:
 
     def chosen_block(self, start: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
         """:meth:`block` at one action per state: ``action [B]`` int indices ->
-        (next_state [B, E] int32-like, prob [B, E]); B E evaluations instead of B A E."""
+        (next_state [B, E] int, prob [B, E]); B E evaluations instead of B A E."""
         state = jnp.minimum(start + jnp.arange(self.batch_size), self.num_states - 1)
         rows, columns = self.states[state], self.actions[action]
 

@@ -28,13 +28,13 @@ Usage: python bench/bench_layouts.py [--quick] [--grid-only | --neighbours | --p
   implementations forced in turn (the CPU's one zero-padded copy, a GPU's shifted copy per
   move), two alternating rounds in one process (suite ``layouts_neighbours``).
   --policies: policy evaluation (iterative, of value iteration's greedy policy), MPI and PI
-  (iterative) to tol 1e-3, whole-solve seconds (median of 3), with a policy's chain through
-  the layout's ``restrict`` against the chain that mixes the full expect (the anchor:
-  ``restrict`` removed, what the solvers did before it; on grids with the platform's own
-  neighbour implementation), in alternating rounds (``--rounds``, default 2; suite
-  ``layouts_policies``): on the open grids, each under both neighbour implementations, and
-  on a lost-sales inventory on the structured layout (S = 10^6; ``--quick`` 2 x 10^4;
-  A = 8, E = 16).
+  (iterative) to tol 1e-3, whole-solve seconds (median of 3) and the first round's
+  ``converged``, with a policy's chain through the layout's ``restrict`` against the chain
+  that mixes the full expect (the anchor: ``restrict`` removed, what the solvers did before
+  it; on grids with the platform's own neighbour implementation), in alternating rounds
+  (``--rounds``, default 2; suite ``layouts_policies``): on the open grids, each under both
+  neighbour implementations, and on a lost-sales inventory on the structured layout
+  (S = 10^6; ``--quick`` 2 x 10^4; A = 8, E = 16).
 """
 
 from __future__ import annotations
@@ -226,16 +226,16 @@ def bench_neighbours(sizes, sweeps: int, rounds: int = 2) -> list[dict]:
     return rows
 
 
-#: The policy solvers of ``--policies``: (row name, solve(mdp, policy) -> values).
+#: The policy solvers of ``--policies``: (row name, solve(mdp, policy) -> Solution).
 POLICY_SOLVERS = {
-    "policy_evaluation(iterative, tol=1e-3)": lambda mdp, policy: (
-        jaxmdp.policy_evaluation(mdp, policy, method="iterative", tol=1e-3).values
+    "policy_evaluation(iterative, tol=1e-3)": lambda mdp, policy: jaxmdp.policy_evaluation(
+        mdp, policy, method="iterative", tol=1e-3
     ),
-    "modified_policy_iteration(tol=1e-3)": lambda mdp, policy: (
-        jaxmdp.modified_policy_iteration(mdp, tol=1e-3).values
+    "modified_policy_iteration(tol=1e-3)": lambda mdp, policy: jaxmdp.modified_policy_iteration(
+        mdp, tol=1e-3
     ),
-    "policy_iteration(iterative, tol=1e-3)": lambda mdp, policy: (
-        jaxmdp.policy_iteration(mdp, method="iterative", tol=1e-3).values
+    "policy_iteration(iterative, tol=1e-3)": lambda mdp, policy: jaxmdp.policy_iteration(
+        mdp, method="iterative", tol=1e-3
     ),
 }
 
@@ -265,10 +265,13 @@ def _time_policy_solvers(mdp, policy, chain: str, round_index: int, fields: dict
     mixing = _without_restrict(type(mdp.transition)) if chain == MIXING_CHAIN else None
     with mixing or contextlib.nullcontext():
         for name, solve in POLICY_SOLVERS.items():
-            timing = time_compiled(solve, mdp, policy, repeats=3)
-            values = None  # compared once, in the first round
+            timing = time_compiled(
+                lambda m, p, solve=solve: solve(m, p).values, mdp, policy, repeats=3
+            )
+            values = converged = None  # checked once, in the first round
             if round_index == 0:
-                values = np.asarray(jax.jit(solve)(mdp, policy))
+                solution = jax.jit(solve)(mdp, policy)
+                values, converged = np.asarray(solution.values), bool(solution.converged)
             rows.append(
                 {
                     "bench": "policies",
@@ -280,6 +283,7 @@ def _time_policy_solvers(mdp, policy, chain: str, round_index: int, fields: dict
                     "seconds": timing["seconds"],
                     "min_s": timing["min_s"],
                     "compile_s": timing["compile_s"],
+                    "converged": converged,
                     "values": values,
                 }
             )
@@ -498,10 +502,10 @@ def main() -> None:
         rows = bench_policies(grid_sizes, 20_000 if args.quick else 1_000_000, args.rounds)
         table = markdown_table(
             ["problem", "states", "solver", "round", "neighbours", "chain", "s", "x anchor"]
-            + ["max |dV|"],
+            + ["max |dV|", "converged"],
             [
                 [r["problem"], r["states"], r["solver"], r["round"], r["neighbours"], r["chain"]]
-                + [r["seconds"], r["x_anchor"], r["max_abs_diff_vs_anchor"]]
+                + [r["seconds"], r["x_anchor"], r["max_abs_diff_vs_anchor"], r["converged"]]
                 for r in rows
             ],
         )

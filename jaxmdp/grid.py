@@ -28,7 +28,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmdp.mdp import InvalidMDPError, _check_probabilities, check_dense_size, float_dtype
+from jaxmdp.mdp import (
+    InvalidMDPError,
+    OneActionChain,
+    _check_probabilities,
+    check_dense_size,
+    float_dtype,
+)
 
 # Row and column offsets of the four compass moves and staying put (the grid-world moves).
 COMPASS_MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1), (0, 0))
@@ -361,7 +367,7 @@ jax.tree_util.register_dataclass(
 
 
 @dataclasses.dataclass(frozen=True)
-class ChosenMoves:
+class ChosenMoves(OneActionChain):
     """The chain of a :class:`GridTransition` under one action per state
     (:meth:`GridTransition.restrict`), with ``expect(values [S]) -> [S, 1]``.
 
@@ -377,14 +383,6 @@ class ChosenMoves:
 
     layout: GridTransition
     action_grid: jax.Array
-
-    @property
-    def num_states(self) -> int:
-        return self.layout.num_states
-
-    @property
-    def num_actions(self) -> int:
-        return 1
 
     def expect(self, values: jax.Array) -> jax.Array:
         """values [S] -> [S, 1]: E[values(s') | s, chosen action]."""

@@ -441,6 +441,19 @@ class SparseTransition:
         _check_probabilities("prob", prob, tolerance)
 
 
+class OneActionChain:
+    """What the chains of the grid and structured layouts share (``restrict``'s results,
+    dataclasses with a ``layout`` field): one action per state, the layout's states."""
+
+    @property
+    def num_states(self) -> int:
+        return self.layout.num_states
+
+    @property
+    def num_actions(self) -> int:
+        return 1
+
+
 @pytree_dataclass
 class ChosenRows:
     """The chain of a :class:`SparseTransition` under one action per state

@@ -39,6 +39,7 @@ from jaxmdp.mdp import (
     MDP,
     PROBABILITY_TOLERANCE,
     InvalidMDPError,
+    OneActionChain,
     _inverse_cdf,
     check_dense_size,
     float_dtype,
@@ -286,7 +287,7 @@ jax.tree_util.register_dataclass(
 
 
 @dataclasses.dataclass(frozen=True)
-class ChosenActions:
+class ChosenActions(OneActionChain):
     """The chain of a :class:`StructuredTransition` under one action per state
     (:meth:`StructuredTransition.restrict`), with ``expect(values [S]) -> [S, 1]``.
 
@@ -301,14 +302,6 @@ class ChosenActions:
 
     layout: StructuredTransition
     actions: jax.Array
-
-    @property
-    def num_states(self) -> int:
-        return self.layout.num_states
-
-    @property
-    def num_actions(self) -> int:
-        return 1
 
     def expect(self, values: jax.Array) -> jax.Array:
         """values [S] -> [S, 1]: E[values(s') | s, chosen action]."""

@@ -132,10 +132,12 @@ class GridTransition:
     def _padded_neighbours(self, grid: jax.Array) -> list[jax.Array]:
         """The CPU's: one zero-padded copy of the grid serves every move (a move's landed
         values are a static slice of it). Measured by ``bench/bench_layouts.py
-        --neighbours``: on 2 CPU cores 1.7-2x faster per sweep than a shifted copy per move
-        (XLA's CPU fusion writes each shifted copy out; at 10^6 states they outgrow the L3);
-        on an H100 6-20% slower in value_iteration's unrolled loop. Equal values; a sweep
-        can round differently (XLA contracts multiply-adds into FMAs per fusion)."""
+        --neighbours`` (bench/RESULTS.md, layouts_neighbours): on 2 CPU cores at 10^6 states
+        1.4-1.9x faster per sweep than a shifted copy per move (XLA's CPU fusion writes each
+        shifted copy out, and at 10^6 states they outgrow the L3; at 90,000 states, 20 sweeps
+        a call on a noisy host, 0.8-0.9x); on an H100 5-10% slower in value_iteration's
+        unrolled loop. Equal values; a sweep can round differently (XLA contracts
+        multiply-adds into FMAs per fusion)."""
         padded, (top, left) = _zero_padded(grid, self.moves)
         num_rows, num_cols = self.shape
         result = []

@@ -301,6 +301,7 @@ def test_value_iteration_unrolls_by_the_backends_default_to_the_same_result(monk
     entry, as on the CPU); any unroll gives the same values, bitwise, including one that does
     not divide the sweep count."""
     mdp = random_mdp(25)
+    assert solvers.UNROLL.get("cpu") is None and solvers.UNROLL["gpu"] == 8  # the docstring's
     one = jaxmdp.value_iteration(mdp, num_iterations=13, unroll=1)
     calls = []
     original = solvers._value_iteration

@@ -4,14 +4,23 @@ sweeps x per-sweep time; the 256 x (S = 50) batch >= 50x pymdptoolbox).
 On pymdptoolbox's ``rand(100, 4)`` (seed 0, float32, discount 0.9, tol 1e-4, as
 bench_solvers.py), each row is one jitted call timed in the same process (compile apart):
 
-- ``fixed N sweeps``: ``value_iteration(num_iterations=N)``, N = the solve's sweep count: a
-  loop whose trip count the compiler knows.
-- ``value_iteration(tol), check_every=k``: the solve, k = 1, 2, 4, 8.
+- ``one call, no loop``: a jitted ``sum(R)`` of the same MDP: the floor of any one call
+  (dispatch, launch, waiting for the result) on this host.
+- ``fixed N sweeps``: ``value_iteration(num_iterations=N)``, N = the solve's sweep count and
+  50 times it: a loop whose trip count the compiler knows; the long one gives the time of a
+  sweep.
+- ``the kernel's loop alone``: :func:`jaxmdp.small_kernel.value_iteration_loop` (GPU only),
+  the solve without the policy and q-values computed after the loop.
+- ``value_iteration(tol), default``: the solve as a user calls it; on an NVIDIA GPU its loop
+  is one kernel (:mod:`jaxmdp.small_kernel`).
+- ``value_iteration(tol), XLA loop, check_every=k``: the solve with that kernel off
+  (``bench/common.small_kernel``), XLA's while loop testing every k sweeps, k = 1, 2, 4, 8.
 - ``while loop, counter only``: ``lax.while_loop`` whose bound N is an argument (so the
   compiler cannot know it) and whose body adds 1: the cost of one loop iteration alone.
 - ``while loop, hand-written VI``: ``while ||T V - V|| > threshold: V = T V``, the ten lines a
   user would write (one reduction per sweep, no midpoint or policy).
-- ``batch 256 x (S = 50)``: the vmapped solve, check_every 1 and 8.
+- ``batch 256 x (S = 50)``: the vmapped solve, default (one kernel of 256 programs on a GPU)
+  and on the XLA loop with check_every 1 and 8.
 
 The whole table is measured once per XLA configuration, each in a fresh subprocess (XLA reads
 its flags once per process): ``default``, and ``command buffers with WHILE`` (XLA records the
@@ -43,6 +52,25 @@ DISCOUNT = 0.9
 TOL = 1e-4
 
 
+def agreement(solve, *args) -> dict:
+    """How the default solve's result compares with the XLA loop's (bench/common.small_kernel
+    off): the largest |V - V_loop|, whether policies and sweep counts are the same, and how
+    many members (of a batch) stopped at another sweep, by at most how many sweeps."""
+    import numpy as np
+    from common import small_kernel
+
+    ours = solve(*args)
+    with small_kernel(False):
+        loop = solve(*args)
+    return {
+        "max_abs_dv_vs_xla_loop": float(np.max(np.abs(ours.values - loop.values))),
+        "same_policy_as_xla_loop": bool(np.array_equal(ours.policy, loop.policy)),
+        "same_iterations_as_xla_loop": bool(np.array_equal(ours.iterations, loop.iterations)),
+        "members_with_other_iterations": int(np.sum(ours.iterations != loop.iterations)),
+        "most_other_iterations": int(np.max(np.abs(ours.iterations - loop.iterations))),
+    }
+
+
 def measure(quick: bool, hlo_path: Path | None) -> list[dict]:
     """Every row under this process's XLA flags."""
     import jax
@@ -51,19 +79,27 @@ def measure(quick: bool, hlo_path: Path | None) -> list[dict]:
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from bench_solvers import toolbox_problem
-    from common import time_compiled
+    from common import small_kernel, time_compiled
 
     import jaxmdp
     from jaxmdp import bellman
 
+    try:
+        from jaxmdp import small_kernel as small_kernel_module
+    except ImportError:  # a --baseline package from before the kernel
+        small_kernel_module = None
+
     num_states, batch_states = (30, 10) if quick else (100, 50)
     transitions, rewards = toolbox_problem("rand", num_states)
     mdp = jaxmdp.MDP.from_pymdptoolbox(transitions, rewards, DISCOUNT)
-    solve = jaxmdp.value_iteration(mdp, tol=TOL)
-    sweeps = int(solve.iterations)
+
+    def solve_to_tol(m):
+        return jaxmdp.value_iteration(m, tol=TOL)
+
+    sweeps = int(solve_to_tol(mdp).iterations)
     rows = []
 
-    def row(name, fn, *args, iterations):
+    def row(name, fn, *args, iterations, **extra):
         timing = time_compiled(fn, *args, repeats=20)
         rows.append(
             {
@@ -73,25 +109,46 @@ def measure(quick: bool, hlo_path: Path | None) -> list[dict]:
                 "compile_s": timing["compile_s"],
                 "iterations": iterations,
                 "per_iteration_s": timing["seconds"] / max(iterations, 1),
+                **extra,
             }
         )
         print(f"  {name}: {timing['seconds'] * 1e6:.1f} us", flush=True)
 
+    row("one call, no loop: sum(R)", lambda m: jnp.sum(m.reward), mdp, iterations=1)
+    for count in (sweeps, 50 * sweeps):
+        row(
+            f"fixed {count} sweeps",
+            lambda m, count=count: jaxmdp.value_iteration(m, num_iterations=count),
+            mdp,
+            iterations=count,
+        )
+    threshold = TOL * (1 - DISCOUNT) / DISCOUNT
+    if small_kernel_module is not None and jax.default_backend() == "gpu":
+        row(
+            "the kernel's loop alone (small_kernel.value_iteration_loop)",
+            lambda m: small_kernel_module.value_iteration_loop(
+                m, threshold, 100_000, jnp.zeros(m.num_states, m.reward.dtype)
+            ),
+            mdp,
+            iterations=sweeps,
+        )
     row(
-        f"fixed {sweeps} sweeps",
-        lambda m: jaxmdp.value_iteration(m, num_iterations=sweeps),
+        "value_iteration(tol), default",
+        solve_to_tol,
         mdp,
         iterations=sweeps,
+        **agreement(solve_to_tol, mdp),
     )
-    for check_every in (1, 2, 4, 8):
-        row(
-            f"value_iteration(tol), check_every={check_every}",
-            lambda m, k=check_every: jaxmdp.value_iteration(m, tol=TOL, check_every=k),
-            mdp,
-            iterations=-(-sweeps // check_every),
-        )
+    with small_kernel(False):
+        for check_every in (1, 2, 4, 8):
+            row(
+                f"value_iteration(tol), XLA loop, check_every={check_every}",
+                lambda m, k=check_every: jaxmdp.value_iteration(m, tol=TOL, check_every=k),
+                mdp,
+                iterations=-(-sweeps // check_every),
+            )
     if hlo_path is not None:
-        compiled = jax.jit(lambda m: jaxmdp.value_iteration(m, tol=TOL)).lower(mdp).compile()
+        compiled = jax.jit(solve_to_tol).lower(mdp).compile()
         hlo_path.write_text(compiled.as_text())
 
     def counter(bound):
@@ -105,7 +162,6 @@ def measure(quick: bool, hlo_path: Path | None) -> list[dict]:
             iterations=bound,
         )
 
-    threshold = TOL * (1 - DISCOUNT) / DISCOUNT
     backup = bellman.optimality_operator
 
     def hand_written(m):
@@ -130,13 +186,23 @@ def measure(quick: bool, hlo_path: Path | None) -> list[dict]:
     batch_sweeps = int(
         np.max(jax.vmap(lambda m: jaxmdp.value_iteration(m, tol=TOL))(batch).iterations)
     )
-    for check_every in (1, 8):
-        row(
-            f"batch 256 x (S = {batch_states}), check_every={check_every}",
-            jax.vmap(lambda m, k=check_every: jaxmdp.value_iteration(m, tol=TOL, check_every=k)),
-            batch,
-            iterations=-(-batch_sweeps // check_every),
-        )
+    row(
+        f"batch 256 x (S = {batch_states}), default",
+        jax.vmap(solve_to_tol),
+        batch,
+        iterations=batch_sweeps,
+        **agreement(jax.vmap(solve_to_tol), batch),
+    )
+    with small_kernel(False):
+        for check_every in (1, 8):
+            row(
+                f"batch 256 x (S = {batch_states}), XLA loop, check_every={check_every}",
+                jax.vmap(
+                    lambda m, k=check_every: jaxmdp.value_iteration(m, tol=TOL, check_every=k)
+                ),
+                batch,
+                iterations=-(-batch_sweeps // check_every),
+            )
     return rows
 
 
@@ -182,7 +248,15 @@ def main() -> None:
             continue
         rows += [dict(r, configuration=name) for r in json.loads(lines[-1][5:])]
     table = markdown_table(
-        ["configuration", "variant", "us", "iterations", "us per iteration", "compile s"],
+        [
+            "configuration",
+            "variant",
+            "us",
+            "iterations",
+            "us per iteration",
+            "compile s",
+            "max |dV| vs XLA loop",
+        ],
         [
             [
                 r["configuration"],
@@ -191,12 +265,33 @@ def main() -> None:
                 r["iterations"],
                 r["per_iteration_s"] * 1e6,
                 r["compile_s"],
+                _agreement_cell(r),
             ]
             for r in rows
         ],
     )
     write_result("solve_latency", rows, table, extra={"quick": args.quick, "failures": failures})
     print(table)
+
+
+def _agreement_cell(row: dict) -> str:
+    if "max_abs_dv_vs_xla_loop" not in row:
+        return "-"
+    same = [
+        name
+        for name, key in (
+            ("policy", "same_policy_as_xla_loop"),
+            ("sweeps", "same_iterations_as_xla_loop"),
+        )
+        if row[key]
+    ]
+    cell = f"{row['max_abs_dv_vs_xla_loop']:.1e}" + (f" (same {', '.join(same)})" if same else "")
+    if row.get("members_with_other_iterations"):
+        cell += (
+            f"; {row['members_with_other_iterations']} stopped at another sweep"
+            f" (at most {row['most_other_iterations']} off)"
+        )
+    return cell
 
 
 if __name__ == "__main__":

@@ -37,7 +37,13 @@ import numpy as np
 import scipy.sparse
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import device_name, markdown_table, time_compiled, write_result  # noqa: E402
+from common import (  # noqa: E402
+    device_name,
+    markdown_table,
+    small_kernel,
+    time_compiled,
+    write_result,
+)
 
 import jaxmdp  # noqa: E402
 from jaxmdp import bellman  # noqa: E402
@@ -194,6 +200,16 @@ def compare_with_toolbox(name: str, num_states: int, sweeps: int, repeats: int) 
 
 
 # -- 2. a batch of MDPs ---------------------------------------------------------------------
+def xla_loop(solve):
+    """``solve`` traced with value iteration's one-kernel loop off (the XLA while loop)."""
+
+    def traced_without_kernel(*args):
+        with small_kernel(False):
+            return solve(*args)
+
+    return traced_without_kernel
+
+
 def batch_of_mdps(count: int, num_states: int) -> list[dict]:
     problems = [toolbox_problem("rand", num_states, seed) for seed in range(count)]
     batch = jaxmdp.stack([jaxmdp.MDP.from_pymdptoolbox(p, r, DISCOUNT) for p, r in problems])
@@ -205,8 +221,15 @@ def batch_of_mdps(count: int, num_states: int) -> list[dict]:
             lambda p, r: mdptoolbox.mdp.ValueIteration(p, r, DISCOUNT, epsilon=TOL),
         ),
         (
-            "value_iteration check_every=8",
-            lambda b: jax.vmap(lambda m: jaxmdp.value_iteration(m, tol=TOL, check_every=8))(b),
+            "value_iteration, XLA loop",
+            xla_loop(lambda b: jax.vmap(lambda m: jaxmdp.value_iteration(m, tol=TOL))(b)),
+            lambda p, r: mdptoolbox.mdp.ValueIteration(p, r, DISCOUNT, epsilon=TOL),
+        ),
+        (
+            "value_iteration, XLA loop, check_every=8",
+            xla_loop(
+                lambda b: jax.vmap(lambda m: jaxmdp.value_iteration(m, tol=TOL, check_every=8))(b)
+            ),
             lambda p, r: mdptoolbox.mdp.ValueIteration(p, r, DISCOUNT, epsilon=TOL),
         ),
         (
@@ -449,7 +472,10 @@ def render(rows: list[dict]) -> str:
         "pymdptoolbox returns V_k+1 (an epsilon-optimal policy, but V can be far from V*; "
         "REFERENCE.md). Solve / sweeps: the solve's time over its sweep count times the "
         "fixed-sweep time per sweep (the loop's own cost); the next column checks the "
-        "stopping rule every 8 sweeps instead of every sweep (the same result).",
+        "stopping rule every 8 sweeps instead of every sweep (the same result). On an NVIDIA "
+        "GPU a dense MDP of at most 128 states (rand S=100) solves in one kernel "
+        "(jaxmdp.small_kernel), where check_every changes nothing: both columns time it. "
+        "In the batch table, XLA loop rows turn that kernel off.",
         "",
         markdown_table(
             ["batch", "method", "vmapped s", "compile s", "toolbox loop s", "x", "same policy"],

@@ -7,6 +7,7 @@ separately) and then times ``repeats`` calls after a warm-up, blocking on the wh
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import importlib.metadata
 import json
@@ -85,6 +86,21 @@ def time_compiled(fn: Callable, *args, repeats: int = 5, warmup: int = 1) -> dic
         times.append(time.perf_counter() - start)
     times.sort()
     return {"compile_s": compile_s, "seconds": times[len(times) // 2], "min_s": times[0]}
+
+
+@contextlib.contextmanager
+def small_kernel(enabled: bool):
+    """Inside: value iteration of small dense MDPs runs its loop in one kernel on a GPU
+    (``enabled``, jaxmdp's default) or in XLA's while loop (the anchor), for what is traced
+    inside (``jaxmdp.solvers.SMALL_KERNEL_PLATFORMS``; a jaxmdp without it has no kernel)."""
+    from jaxmdp import solvers
+
+    saved = getattr(solvers, "SMALL_KERNEL_PLATFORMS", ())
+    solvers.SMALL_KERNEL_PLATFORMS = saved if enabled else ()
+    try:
+        yield
+    finally:
+        solvers.SMALL_KERNEL_PLATFORMS = saved
 
 
 def time_python(fn: Callable, *args, repeats: int = 3) -> float:

@@ -23,7 +23,7 @@ import jax.scipy.linalg
 import jax.scipy.sparse.linalg
 import numpy as np
 
-from jaxmdp import bellman, implicit
+from jaxmdp import bellman, implicit, small_kernel
 from jaxmdp import progress as progress_module
 from jaxmdp.mdp import (
     MDP,
@@ -247,6 +247,13 @@ def value_iteration(
         grows with it; meant for small MDPs on an accelerator, where a sweep costs less
         than the loop (bench/bench_solvers.py measures 1 against 8).
 
+    On an NVIDIA GPU (``SMALL_KERNEL_PLATFORMS``), a dense MDP of at most
+    ``small_kernel.MAX_STATES`` states solved to ``tol`` without ``progress_every`` runs the
+    whole loop, sweeps and stopping test, in one kernel (:mod:`jaxmdp.small_kernel`; vmapped:
+    one program per MDP); ``check_every`` and ``unroll`` then change nothing. The rule and the
+    guarantee are the ones above; values equal the XLA loop's to float rounding (the order of
+    the additions in P V differs).
+
     Returns:
       A :class:`Solution`.
     """
@@ -266,6 +273,7 @@ def value_iteration(
         unroll,
         progress_every,
         check_every,
+        tuple(SMALL_KERNEL_PLATFORMS),
     )
     if num_iterations is not None:  # fixed sweeps: differentiable by unrolling the loop
         return solution
@@ -278,6 +286,12 @@ def value_iteration(
 UNROLL = {"gpu": 8}
 
 
+#: The platforms (``jax.lax.platform_dependent`` names) on which value iteration of a dense
+#: MDP of at most ``small_kernel.MAX_STATES`` states runs its loop in one kernel
+#: (:mod:`jaxmdp.small_kernel`).
+SMALL_KERNEL_PLATFORMS = ("cuda",)
+
+
 def _check_sweeps_per_check(check_every: int) -> int:
     if isinstance(check_every, bool) or not isinstance(check_every, int) or check_every < 1:
         raise ValueError(f"check_every is {check_every!r}, expected a positive int")
@@ -285,7 +299,14 @@ def _check_sweeps_per_check(check_every: int) -> int:
 
 
 @functools.partial(
-    jax.jit, static_argnames=("num_iterations", "unroll", "progress_every", "check_every")
+    jax.jit,
+    static_argnames=(
+        "num_iterations",
+        "unroll",
+        "progress_every",
+        "check_every",
+        "kernel_platforms",
+    ),
 )
 def _value_iteration(
     mdp,
@@ -296,6 +317,7 @@ def _value_iteration(
     unroll,
     progress_every=None,
     check_every=1,
+    kernel_platforms=(),
 ):
     backup = bellman.optimality_operator(mdp)
 
@@ -329,14 +351,33 @@ def _value_iteration(
 
         return jax.lax.fori_loop(0, check_every - 1, guarded, body(carry), unroll=True)
 
-    values, progress, iterations = progress_module.while_loop(
-        keep_going,
-        body if check_every == 1 else block,
-        (*start, jnp.asarray(0, jnp.int32)),
-        every=progress_every,
-        total=-(-max_iterations // check_every),
-        desc="value_iteration",
-    )
+    def xla_loop(initial_values):
+        return progress_module.while_loop(
+            keep_going,
+            body if check_every == 1 else block,
+            (initial_values, start[1], jnp.asarray(0, jnp.int32)),
+            every=progress_every,
+            total=-(-max_iterations // check_every),
+            desc="value_iteration",
+        )
+
+    def kernel_loop(initial_values):
+        # The kernel has no derivative rule; gradients of the solve come from
+        # implicit.attach_solution, never through its loop (nor through the XLA loop's).
+        constant, initial_values = jax.lax.stop_gradient((mdp, initial_values))
+        threshold = _stopping_threshold(constant.discount, tol)
+        values, statistics, iterations = small_kernel.value_iteration_loop(
+            constant, threshold, max_iterations, initial_values
+        )
+        return values, _Progress(*statistics), iterations
+
+    fits_kernel = small_kernel.supports(mdp) and jnp.result_type(initial_values) == mdp.reward.dtype
+    if progress_every is None and fits_kernel:
+        kernels = dict.fromkeys(kernel_platforms, kernel_loop)
+        loop = functools.partial(jax.lax.platform_dependent, default=xla_loop, **kernels)
+    else:
+        loop = xla_loop
+    values, progress, iterations = loop(initial_values)
     return _greedy_solution(mdp, values, iterations, progress, tol)
 
 

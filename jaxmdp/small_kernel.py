@@ -19,7 +19,9 @@ agree to rounding and the sweep count is the same except where a statistic lies 
 rounding of its threshold.
 
 The Triton kernel runs on NVIDIA GPUs; ``interpret=True`` runs the same kernel through the
-Pallas interpreter on any backend (the CPU tests).
+Pallas interpreter on any backend (the CPU tests). JAX 0.11 deprecates Pallas's Triton
+backend in favour of Mosaic GPU; where it is gone (:func:`supports` cannot import it), value
+iteration keeps XLA's loop.
 """
 
 from __future__ import annotations
@@ -41,10 +43,20 @@ MAX_ACTIONS = 32
 _PADDING, _LIVE, _TERMINAL = 0, 1, 2
 
 
+@functools.cache
+def _has_triton_backend() -> bool:
+    try:
+        from jax.experimental.pallas import triton  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def supports(mdp: MDP) -> bool:
     """Whether :func:`value_iteration_loop` takes this MDP (static: layout, shapes, dtype)."""
     return (
-        isinstance(mdp.transition, DenseTransition)
+        _has_triton_backend()
+        and isinstance(mdp.transition, DenseTransition)
         and mdp.transition.prob.ndim == 3
         and mdp.num_states <= MAX_STATES
         and mdp.num_actions <= MAX_ACTIONS

@@ -250,7 +250,7 @@ def value_iteration(
     On an NVIDIA GPU (``SMALL_KERNEL_PLATFORMS``), a dense MDP of at most
     ``small_kernel.MAX_STATES`` states solved to ``tol`` without ``progress_every`` runs the
     whole loop, sweeps and stopping test, in one kernel (:mod:`jaxmdp.small_kernel`; vmapped:
-    one program per MDP); ``check_every`` and ``unroll`` then change nothing. The rule and the
+    one program per MDP); ``check_every`` then changes nothing. The rule and the
     guarantee are the ones above; values equal the XLA loop's to float rounding (the order of
     the additions in P V differs).
 

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 from jaxmdp.mdp import MDP, DenseTransition
 
 #: The most states an MDP may have for the kernel: a [S', S'] block per action in one
-#: program's registers (S' = 128 at 8 warps: 64 values a thread).
+#: program's registers (S' = 128 at 32 warps: 16 values a thread).
 MAX_STATES = 128
 #: The most actions (the kernel's sweep is unrolled over them).
 MAX_ACTIONS = 32
@@ -69,6 +69,15 @@ def padded_size(num_states: int) -> int:
     return max(16, 1 << (num_states - 1).bit_length())
 
 
+def default_warps(size: int) -> int:
+    """Warps of a program for S' padded states: one per 256 entries of an [S', S'] block
+    (8 entries a thread), between 4 and 32. Measured on one H100, 2026-12-22 (sweeps
+    in the kernel, pymdptoolbox ``rand``, single solve and 256-MDP batch): S' = 128, 32 warps
+    4.2-4.3 us a sweep single and 10.3 us batched, against 6.8-6.9 and 25-27 us with 8; S' = 64,
+    16 warps 1.3 and 2.7 us against 2.6 and 3.2 us with 4."""
+    return min(32, max(4, size * size // 256))
+
+
 def value_iteration_loop(
     mdp: MDP,
     threshold: jax.Array,
@@ -76,6 +85,7 @@ def value_iteration_loop(
     initial_values: jax.Array,
     *,
     interpret: bool = False,
+    num_warps: int | None = None,
 ) -> tuple[jax.Array, tuple[jax.Array, jax.Array, jax.Array], jax.Array]:
     """Value iteration from ``initial_values`` until the stopping rule holds.
 
@@ -86,6 +96,7 @@ def value_iteration_loop(
       max_iterations: [] int, the cap on sweeps.
       initial_values: [S] V_0.
       interpret: run the kernel through the Pallas interpreter (any backend).
+      num_warps: warps of the program (static); None: :func:`default_warps`.
 
     Returns:
       ``(V [S], (highest, lowest, largest), iterations)``: the last backup T V, the
@@ -125,7 +136,8 @@ def value_iteration_loop(
     if not interpret:
         from jax.experimental.pallas import triton as pallas_triton
 
-        compiler_params = pallas_triton.CompilerParams(num_warps=4 if size <= 64 else 8)
+        num_warps = default_warps(size) if num_warps is None else num_warps
+        compiler_params = pallas_triton.CompilerParams(num_warps=num_warps)
     kernel = functools.partial(_kernel, num_actions=num_actions, eps=float(jnp.finfo(dtype).eps))
     values, stats, iterations = pl.pallas_call(
         kernel,
@@ -210,4 +222,11 @@ def _kernel(
     iterations_ref[0] = iterations
 
 
-__all__ = ["MAX_ACTIONS", "MAX_STATES", "padded_size", "supports", "value_iteration_loop"]
+__all__ = [
+    "MAX_ACTIONS",
+    "MAX_STATES",
+    "default_warps",
+    "padded_size",
+    "supports",
+    "value_iteration_loop",
+]

@@ -170,8 +170,9 @@ def test_layouts_and_options_the_kernel_does_not_take_keep_the_xla_loop(kernel_o
     assert not small_kernel.supports(jaxmdp.MDP.from_dense(*sparse_arrays, 0.9))
 
 
-def test_padded_size():
+def test_padded_size_and_warps():
     assert [small_kernel.padded_size(n) for n in (1, 16, 17, 100, 128)] == [16, 16, 32, 128, 128]
+    assert [small_kernel.default_warps(n) for n in (16, 32, 64, 128)] == [4, 4, 16, 32]
 
 
 def test_the_kernel_program_alone_matches_the_solver_statistics():
@@ -224,3 +225,18 @@ def test_gradients_through_the_kernel_solve_are_the_implicit_ones(kernel_on_cpu)
     assert kernel_on_cpu == [12]
     np.testing.assert_allclose(kernel, reference, atol=1e-5)
     assert np.abs(np.asarray(reference)).sum() > 1.0  # not trivially zero
+
+
+def test_vmapped_over_discount_alone_and_a_one_state_mdp(kernel_on_cpu):
+    # The kernel's other inputs are unbatched then: its batching broadcasts them.
+    prob, reward = random_arrays(8, 10, 3)
+    mdp = jaxmdp.MDP.from_dense(prob, reward, 0.9)
+    solve = jax.vmap(lambda d: jaxmdp.value_iteration(mdp.replace(discount=d), tol=1e-4))
+    reference, kernel = _both(solve, jnp.array([0.5, 0.8, 0.9]))
+    assert kernel_on_cpu == [10]
+    np.testing.assert_array_equal(kernel.iterations, reference.iterations)
+    np.testing.assert_allclose(kernel.values, reference.values, atol=1e-4)
+    one_state = jaxmdp.MDP.from_dense(np.ones((1, 2, 1)), np.array([[1.0, 0.5]]), 0.9)
+    reference, kernel = _both(_value_iteration(tol=1e-6), one_state)
+    _assert_same_solve(reference, kernel, atol=1e-6)
+    np.testing.assert_allclose(kernel.values, [10.0], rtol=1e-5)  # 1 / (1 - 0.9)

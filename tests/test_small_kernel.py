@@ -24,12 +24,12 @@ from jaxmdp import small_kernel, solvers
 
 
 @pytest.fixture
-def kernel_on_cpu(monkeypatch):
+def kernel_dispatch(monkeypatch):
     """value_iteration dispatches to the interpreted kernel on the CPU; returns the list of
     MDP sizes the kernel was traced for (so a test sees that it ran). On an NVIDIA GPU
     (``JAX_PLATFORMS=cuda,cpu pytest tests/test_small_kernel.py``; the CPU serves the
     implicit gradients' callbacks) the kernel runs compiled, so the same cases check the
-    Triton program itself (22 passed on one H100, 2026-12-22)."""
+    Triton program itself (23 passed on one H100, 2026-12-22)."""
     traced = []
     original = small_kernel.value_iteration_loop
     on_gpu = jax.default_backend() == "gpu"
@@ -46,7 +46,7 @@ def kernel_on_cpu(monkeypatch):
 
 
 def _both(solve, *args):
-    """(``solve(*args)`` on the XLA loop, the same on the kernel): the kernel_on_cpu fixture
+    """(``solve(*args)`` on the XLA loop, the same on the kernel): the kernel_dispatch fixture
     must be active; the first call runs with no kernel platform."""
     platforms = solvers.SMALL_KERNEL_PLATFORMS
     solvers.SMALL_KERNEL_PLATFORMS = ()
@@ -86,7 +86,7 @@ def _masked_terminal_mdp(seed: int, num_states: int, num_actions: int, discount:
 
 @pytest.mark.parametrize("shift", [0.0, -2.0])
 @pytest.mark.parametrize("num_states", [2, 16, 37, 128])
-def test_equals_the_xla_loop_on_pymdptoolbox_rand(kernel_on_cpu, num_states, shift):
+def test_equals_the_xla_loop_on_pymdptoolbox_rand(kernel_dispatch, num_states, shift):
     # pymdptoolbox's rand, the problem of bench/bench_solve_latency.py; 16 and 128 fill
     # the padded size exactly, 2 and 37 pad it. Its rewards lie in [0, 1); shifted by -2,
     # every sweep lowers V, so padded states (D = 0) must not count in max D.
@@ -94,34 +94,34 @@ def test_equals_the_xla_loop_on_pymdptoolbox_rand(kernel_on_cpu, num_states, shi
     transitions, rewards = mdptoolbox.example.rand(num_states, 4)
     mdp = jaxmdp.MDP.from_pymdptoolbox(transitions, rewards + shift, 0.9)
     reference, kernel = _both(_value_iteration(tol=1e-4), mdp)
-    assert kernel_on_cpu == [num_states]
+    assert kernel_dispatch == [num_states]
     _assert_same_solve(reference, kernel, atol=1e-5)
 
 
-def test_terminal_states_masks_and_initial_values(kernel_on_cpu):
+def test_terminal_states_masks_and_initial_values(kernel_dispatch):
     mdp = _masked_terminal_mdp(3, 23, 5, 0.95)
     start = jnp.asarray(np.random.default_rng(0).normal(size=23), jnp.float32)
     reference, kernel = _both(_value_iteration(tol=1e-5, initial_values=start), mdp)
-    assert kernel_on_cpu == [23]
+    assert kernel_dispatch == [23]
     _assert_same_solve(reference, kernel, atol=1e-5)
     assert np.all(np.asarray(kernel.values)[[1, 21]] == 0.0)
 
 
-def test_warm_start_ignores_the_values_given_to_terminal_states(kernel_on_cpu):
+def test_warm_start_ignores_the_values_given_to_terminal_states(kernel_dispatch):
     # Started at V* with junk on the terminal states (which value iteration reads as 0), the
     # loop stops within two sweeps: a terminal state's start must neither enter a backup
     # nor the difference D.
     mdp = _masked_terminal_mdp(4, 19, 3, 0.9)
     solution = jaxmdp.value_iteration(mdp, tol=1e-6)
     start = jnp.where(mdp.terminal, 100.0, solution.values)
-    del kernel_on_cpu[:]
+    del kernel_dispatch[:]
     reference, kernel = _both(_value_iteration(tol=1e-4, initial_values=start), mdp)
-    assert kernel_on_cpu == [19]
+    assert kernel_dispatch == [19]
     assert int(reference.iterations) <= 2
     _assert_same_solve(reference, kernel, atol=1e-5)
 
 
-def test_discount_one_stops_on_the_sup_rule(kernel_on_cpu):
+def test_discount_one_stops_on_the_sup_rule(kernel_dispatch):
     # Sutton & Barto Example 4.1's grid (gamma = 1, -1 a step, terminal corners): the
     # optimal value of a cell is minus its grid distance to the nearer corner.
     mdp = sutton_barto_4x4()
@@ -131,14 +131,14 @@ def test_discount_one_stops_on_the_sup_rule(kernel_on_cpu):
     np.testing.assert_allclose(kernel.values, -np.minimum(rows + cols, 6 - rows - cols))
 
 
-def test_max_iterations_caps_the_sweeps(kernel_on_cpu):
+def test_max_iterations_caps_the_sweeps(kernel_dispatch):
     mdp = _masked_terminal_mdp(5, 30, 3, 0.99)
     reference, kernel = _both(_value_iteration(tol=1e-8, max_iterations=3), mdp)
     assert int(kernel.iterations) == 3 and not bool(kernel.converged)
     _assert_same_solve(reference, kernel, atol=1e-5)
 
 
-def test_float64(kernel_on_cpu):
+def test_float64(kernel_dispatch):
     with enable_x64():
         mdp = _masked_terminal_mdp(7, 40, 4, 0.9)
         assert mdp.reward.dtype == jnp.float64
@@ -147,25 +147,25 @@ def test_float64(kernel_on_cpu):
         _assert_same_solve(reference, kernel, atol=1e-12)
 
 
-def test_vmapped_batch_stops_each_member_at_its_own_sweep(kernel_on_cpu):
+def test_vmapped_batch_stops_each_member_at_its_own_sweep(kernel_dispatch):
     batch = jaxmdp.stack([_masked_terminal_mdp(seed, 20, 3, 0.9) for seed in range(4)])
 
     reference, kernel = _both(jax.vmap(_value_iteration(tol=1e-4)), batch)
-    assert kernel_on_cpu == [20]
+    assert kernel_dispatch == [20]
     assert len(set(np.asarray(reference.iterations).tolist())) > 1  # the members differ
     np.testing.assert_array_equal(kernel.iterations, reference.iterations)
     np.testing.assert_allclose(kernel.values, reference.values, atol=1e-5)
     np.testing.assert_array_equal(kernel.policy, reference.policy)
 
 
-def test_layouts_and_options_the_kernel_does_not_take_keep_the_xla_loop(kernel_on_cpu):
+def test_layouts_and_options_the_kernel_does_not_take_keep_the_xla_loop(kernel_dispatch):
     prob, reward = random_arrays(0, 12, 3)
     dense = jaxmdp.MDP.from_dense(prob, reward, 0.9)
     jaxmdp.value_iteration(dense, tol=1e-4, progress_every=1000)  # reports from the loop
     jaxmdp.value_iteration(dense, num_iterations=5)  # a fixed loop, differentiable
     sparse_arrays = random_arrays(1, 130, 2)
     jaxmdp.value_iteration(jaxmdp.MDP.from_dense(*sparse_arrays, 0.9), tol=1e-4)  # S > 128
-    assert kernel_on_cpu == []
+    assert kernel_dispatch == []
     assert small_kernel.supports(dense)
     assert not small_kernel.supports(jaxmdp.MDP.from_dense(*sparse_arrays, 0.9))
 
@@ -213,7 +213,7 @@ def test_value_iteration_lowers_to_one_triton_kernel_for_a_gpu(batch, x64):
     assert f"grid_x = {batch or 1} : i32" in text
 
 
-def test_gradients_through_the_kernel_solve_are_the_implicit_ones(kernel_on_cpu):
+def test_gradients_through_the_kernel_solve_are_the_implicit_ones(kernel_dispatch):
     # The kernel has no derivative rule: value_iteration's gradients come from the implicit
     # attachment, the same with either loop.
     mdp = _masked_terminal_mdp(6, 12, 3, 0.9)
@@ -222,18 +222,18 @@ def test_gradients_through_the_kernel_solve_are_the_implicit_ones(kernel_on_cpu)
         return jnp.sum(jaxmdp.value_iteration(mdp.replace(reward=reward), tol=1e-6).values)
 
     reference, kernel = _both(jax.grad(objective), mdp.reward)
-    assert kernel_on_cpu == [12]
+    assert kernel_dispatch == [12]
     np.testing.assert_allclose(kernel, reference, atol=1e-5)
     assert np.abs(np.asarray(reference)).sum() > 1.0  # not trivially zero
 
 
-def test_vmapped_over_discount_alone_and_a_one_state_mdp(kernel_on_cpu):
+def test_vmapped_over_discount_alone_and_a_one_state_mdp(kernel_dispatch):
     # The kernel's other inputs are unbatched then: its batching broadcasts them.
     prob, reward = random_arrays(8, 10, 3)
     mdp = jaxmdp.MDP.from_dense(prob, reward, 0.9)
     solve = jax.vmap(lambda d: jaxmdp.value_iteration(mdp.replace(discount=d), tol=1e-4))
     reference, kernel = _both(solve, jnp.array([0.5, 0.8, 0.9]))
-    assert kernel_on_cpu == [10]
+    assert kernel_dispatch == [10]
     np.testing.assert_array_equal(kernel.iterations, reference.iterations)
     np.testing.assert_allclose(kernel.values, reference.values, atol=1e-4)
     one_state = jaxmdp.MDP.from_dense(np.ones((1, 2, 1)), np.array([[1.0, 0.5]]), 0.9)

@@ -92,7 +92,8 @@ def time_compiled(fn: Callable, *args, repeats: int = 5, warmup: int = 1) -> dic
 def small_kernel(enabled: bool):
     """Inside: value iteration of small dense MDPs runs its loop in one kernel on a GPU
     (``enabled``, jaxmdp's default) or in XLA's while loop (the anchor), for what is traced
-    inside (``jaxmdp.solvers.SMALL_KERNEL_PLATFORMS``; a jaxmdp without it has no kernel)."""
+    inside (``jaxmdp.solvers.SMALL_KERNEL_PLATFORMS``; a jaxmdp without it has no kernel).
+    A ``jax.jit`` of a function traced before keeps that program: time a new function."""
     from jaxmdp import solvers
 
     saved = getattr(solvers, "SMALL_KERNEL_PLATFORMS", ())

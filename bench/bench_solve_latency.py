@@ -54,8 +54,8 @@ TOL = 1e-4
 
 def agreement(solve, *args) -> dict:
     """How the default solve's result compares with the XLA loop's (bench/common.small_kernel
-    off): the largest |V - V_loop|, whether policies and sweep counts are the same, and how
-    many members (of a batch) stopped at another sweep, by at most how many sweeps."""
+    off): the largest |V - V_loop|, whether policies are the same, and how many members (of a
+    batch) stopped at another sweep, by at most how many sweeps."""
     import numpy as np
     from common import small_kernel
 
@@ -65,7 +65,6 @@ def agreement(solve, *args) -> dict:
     return {
         "max_abs_dv_vs_xla_loop": float(np.max(np.abs(ours.values - loop.values))),
         "same_policy_as_xla_loop": bool(np.array_equal(ours.policy, loop.policy)),
-        "same_iterations_as_xla_loop": bool(np.array_equal(ours.iterations, loop.iterations)),
         "members_with_other_iterations": int(np.sum(ours.iterations != loop.iterations)),
         "most_other_iterations": int(np.max(np.abs(ours.iterations - loop.iterations))),
     }
@@ -277,20 +276,12 @@ def main() -> None:
 def _agreement_cell(row: dict) -> str:
     if "max_abs_dv_vs_xla_loop" not in row:
         return "-"
-    same = [
-        name
-        for name, key in (
-            ("policy", "same_policy_as_xla_loop"),
-            ("sweeps", "same_iterations_as_xla_loop"),
-        )
-        if row[key]
-    ]
+    same = ["policy"] if row["same_policy_as_xla_loop"] else []
+    others = row["members_with_other_iterations"]
+    same += [] if others else ["sweeps"]
     cell = f"{row['max_abs_dv_vs_xla_loop']:.1e}" + (f" (same {', '.join(same)})" if same else "")
-    if row.get("members_with_other_iterations"):
-        cell += (
-            f"; {row['members_with_other_iterations']} stopped at another sweep"
-            f" (at most {row['most_other_iterations']} off)"
-        )
+    if others:
+        cell += f"; {others} stopped at another sweep (at most {row['most_other_iterations']} off)"
     return cell
 
 

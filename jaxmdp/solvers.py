@@ -372,7 +372,7 @@ def _value_iteration(
         return values, _Progress(*statistics), iterations
 
     fits_kernel = small_kernel.supports(mdp) and jnp.result_type(initial_values) == mdp.reward.dtype
-    if progress_every is None and fits_kernel:
+    if kernel_platforms and progress_every is None and fits_kernel:
         kernels = dict.fromkeys(kernel_platforms, kernel_loop)
         loop = functools.partial(jax.lax.platform_dependent, default=xla_loop, **kernels)
     else:

@@ -163,11 +163,11 @@ def test_layouts_and_options_the_kernel_does_not_take_keep_the_xla_loop(kernel_d
     dense = jaxmdp.MDP.from_dense(prob, reward, 0.9)
     jaxmdp.value_iteration(dense, tol=1e-4, progress_every=1000)  # reports from the loop
     jaxmdp.value_iteration(dense, num_iterations=5)  # a fixed loop, differentiable
-    sparse_arrays = random_arrays(1, 130, 2)
-    jaxmdp.value_iteration(jaxmdp.MDP.from_dense(*sparse_arrays, 0.9), tol=1e-4)  # S > 128
+    too_large = jaxmdp.MDP.from_dense(*random_arrays(1, 130, 2), 0.9)
+    jaxmdp.value_iteration(too_large, tol=1e-4)  # S > 128
     assert kernel_dispatch == []
     assert small_kernel.supports(dense)
-    assert not small_kernel.supports(jaxmdp.MDP.from_dense(*sparse_arrays, 0.9))
+    assert not small_kernel.supports(too_large)
 
 
 def test_padded_size_and_warps():
@@ -238,5 +238,6 @@ def test_vmapped_over_discount_alone_and_a_one_state_mdp(kernel_dispatch):
     np.testing.assert_allclose(kernel.values, reference.values, atol=1e-4)
     one_state = jaxmdp.MDP.from_dense(np.ones((1, 2, 1)), np.array([[1.0, 0.5]]), 0.9)
     reference, kernel = _both(_value_iteration(tol=1e-6), one_state)
+    assert kernel_dispatch == [10, 1]
     _assert_same_solve(reference, kernel, atol=1e-6)
     np.testing.assert_allclose(kernel.values, [10.0], rtol=1e-5)  # 1 / (1 - 0.9)

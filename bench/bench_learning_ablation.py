@@ -13,6 +13,10 @@ launches):
   (``jaxmdp.td.draws``: step t's env key ``fold_in(run_key, t)`` and two exploration words,
   one Threefry call) and its update; its Q tables are checked bitwise against
   td.q_learning's.
+- ``library stream, next row from the rows before the scatter``: the same bits, with the
+  next action's row computed from the row read before the update (``where(next_obs == obs,
+  row.at[action].add(increment), row)``) instead of read back from the updated table: one
+  read of the table per step instead of two.
 - ``library stream, keys drawn per block``: the same with the block's draws computed before
   the scan (the same bits).
 - ``library stream, flat [S * A] table``: the same with the table flattened.
@@ -26,7 +30,12 @@ launches):
 - ``td.q_learning (metrics=none), drawn N ahead``: the same with the keys and noise of N steps
   drawn in one vmapped call before those steps' scan (N = 1: every step draws its own).
 
-Usage: python bench/bench_learning_ablation.py [--quick] [--agents N] [--steps T] [--unrolls U ...]
+``--profile METHOD ...`` also records, for those rows, the device time of each kernel of
+the loop (``jax.profiler``; GPU only) per step, and ``--hlo FILE`` writes their compiled
+programs' text.
+
+Usage: python bench/bench_learning_ablation.py [--quick] [--agents N] [--steps T]
+  [--unrolls U ...] [--cases WORD ...] [--profile METHOD ...] [--hlo FILE]
 """
 
 from __future__ import annotations
@@ -64,12 +73,14 @@ def library_stream(
     keys_per_block: bool,
     flat: bool = False,
     exploration_draws: str = "library",
+    next_row_before_scatter: bool = False,
 ):
     """td.q_learning's randomness and update (metrics="none") as a plain scan; ``flat``
     keeps the table as [S * A] (rows read with dynamic_slice, the update at s A + a);
     ``exploration_draws`` "first_index" (greedy without tie-breaking) or "previous" (the
     A + 2 uniforms of the stream td used before) change the exploration (then the bits
-    differ)."""
+    differ); ``next_row_before_scatter`` computes the next action's row from the row
+    before the update (the same bits)."""
     params = env.default_params
     num_states = env.observation_space(params).n
     num_actions = env.action_space(params).n
@@ -130,9 +141,16 @@ def library_stream(
             discount_t = jnp.where(terminated, 0.0, discount).astype(dtype)
             here = row(q, obs)[action]
             td_error = jnp.asarray(reward, dtype) + discount_t * jnp.max(row(q, reached)) - here
-            q = added(q, obs, action, jnp.asarray(LEARNING_RATE, dtype) * td_error)
+            increment = jnp.asarray(LEARNING_RATE, dtype) * td_error
             next_obs = jnp.asarray(next_obs, jnp.int32)
-            return (q, next_obs, act(row(q, next_obs), words), env_state), None
+            if next_row_before_scatter:  # the row after the update, from the row before it
+                before = row(q, next_obs)
+                next_row = jnp.where(next_obs == obs, before.at[action].add(increment), before)
+                q = added(q, obs, action, increment)
+            else:
+                q = added(q, obs, action, increment)
+                next_row = row(q, next_obs)
+            return (q, next_obs, act(next_row, words), env_state), None
 
         times = jnp.arange(num_steps, dtype=jnp.int32)
         if keys_per_block:
@@ -183,6 +201,43 @@ def kernels_per_step(text: str, unroll: int) -> int | None:
     return max(counts) // unroll if counts else None
 
 
+def kernel_profile(compiled, keys, num_steps: int, top: int = 25) -> list[dict]:
+    """The device kernels of one run of ``compiled(keys)`` (a GPU trace, ``jax.profiler``):
+    per kernel name, its launches and device microseconds per env step, longest first;
+    [] where the trace has no GPU plane."""
+    import glob
+    import tempfile
+
+    from jax.profiler import ProfileData
+
+    jax.block_until_ready(compiled(keys))
+    folder = tempfile.mkdtemp()
+    with jax.profiler.trace(folder):
+        jax.block_until_ready(compiled(keys))
+    totals: dict[str, list[float]] = {}
+    for path in glob.glob(f"{folder}/**/*.xplane.pb", recursive=True):
+        for plane in ProfileData.from_file(path).planes:
+            if not plane.name.startswith("/device:GPU"):
+                continue
+            for line in plane.lines:
+                if not line.name.startswith("Stream"):
+                    continue
+                for event in line.events:
+                    total = totals.setdefault(event.name, [0, 0.0])
+                    total[0] += 1
+                    total[1] += event.duration_ns
+    kernels = [
+        {
+            "kernel": name,
+            "launches_per_step": count / num_steps,
+            "device_us_per_step": ns / 1e3 / num_steps,
+        }
+        for name, (count, ns) in totals.items()
+    ]
+    kernels.sort(key=lambda k: -k["device_us_per_step"])
+    return kernels[:top]
+
+
 def write_rows(rows: list[dict], quick: bool) -> None:
     """Writes the JSON and prints the table (after each unroll, so a run cut short keeps
     what it measured)."""
@@ -211,6 +266,11 @@ def main() -> None:
     parser.add_argument("--agents", type=int, default=65536 if GPU else 512)
     parser.add_argument("--steps", type=int, default=NUM_STEPS)
     parser.add_argument("--unrolls", type=int, nargs="*", default=[1, 8])
+    parser.add_argument(
+        "--cases", nargs="*", default=None, help="only the methods containing one of these"
+    )
+    parser.add_argument("--profile", nargs="*", default=[], help="methods to profile (GPU)")
+    parser.add_argument("--hlo", default=None, help="write the profiled programs' HLO here")
     args = parser.parse_args()
     num_agents = 256 if args.quick else args.agents
     num_steps = 200 if args.quick else args.steps
@@ -222,6 +282,10 @@ def main() -> None:
             ("plain", plain_learner("q_learning", env, num_steps, unroll)),
             ("plain + scatter hints", plain_learner("q_learning", env, num_steps, unroll, True)),
             ("library stream, plain loop", library_stream(env, num_steps, unroll, False)),
+            (
+                "library stream, next row from the rows before the scatter",
+                library_stream(env, num_steps, unroll, False, next_row_before_scatter=True),
+            ),
             ("library stream, keys drawn per block", library_stream(env, num_steps, unroll, True)),
             (
                 "library stream, flat [S * A] table",
@@ -253,6 +317,12 @@ def main() -> None:
                 for ahead in (1, 8, 32, 128)
             ],
         ]
+        if args.cases:
+            cases = [
+                case
+                for case in cases
+                if case[0] == "plain" or any(word in case[0] for word in args.cases)
+            ]
         plain_rate = None
         tables = {}
         start = len(rows)
@@ -275,6 +345,14 @@ def main() -> None:
                     **timing,
                 }
             )
+            if method in args.profile and GPU:
+                try:
+                    rows[-1]["kernels"] = kernel_profile(compiled, keys, num_steps)
+                except Exception as error:  # a trace the machine cannot take: say so, go on
+                    rows[-1]["kernels"] = f"no profile: {type(error).__name__}: {error}"
+                if args.hlo:
+                    with open(args.hlo, "a") as hlo:
+                        hlo.write(f"==== {method} (unroll {unroll})\n{compiled.as_text()}\n")
             print(rows[-1], flush=True)
         library_q = tables["td.q_learning (metrics=none)"]
         for row in rows[start:]:

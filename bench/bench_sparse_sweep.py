@@ -20,13 +20,18 @@ reported apart):
   neighbouring states) as a column sum or a reduction over the leading axis; the same with
   each pair's successors sorted by index (gathers of neighbouring threads land closer); and
   bfloat16 probabilities on [K, A, S];
-- the policy chain (policy evaluation's sweep): ``restrict``'s [S, K] rows, and [K, S];
-- ``value_iteration`` and ``modified_policy_iteration`` to tol 1e-3, whole solves, with their
-  sweep counts.
+- the policy chain (policy evaluation's sweep): ``restrict``'s [S, K] rows, [K, S] columns
+  summed, and the library's [K, S] chain of the successor-major copy
+  (``SuccessorMajorBackups.restrict``, what a GPU solve of modified policy iteration sweeps;
+  built here for the platform "gpu" whatever the device, so the row runs anywhere);
+- ``value_iteration`` and ``modified_policy_iteration`` to tol 1e-3, whole solves through the
+  library under jit (so on a GPU through its successor-major backups), with their sweep
+  counts.
 
 Every candidate's new values are checked against the library's (max abs difference in the
 row). Usage: python bench/bench_sparse_sweep.py [--sizes 1000000 10000000] [--repeats 20]
-[--variants WORD ...] (only the rows whose name holds a word; the library's always)
+[--variants WORD ...] (only the rows whose name holds a word, the whole solves included:
+``modified_policy_iteration``, ``whole solve``; the library's sweep always)
 """
 
 from __future__ import annotations
@@ -156,6 +161,15 @@ def measure(num_states: int, repeats: int, selected: list[str] | None) -> list[d
     actions = jax.random.randint(jax.random.key(2), (num_states,), 0, ACTIONS, jnp.int32)
     chosen = mdp.transition.restrict(actions)  # [S, K] rows, what policy evaluation reads
     chosen_first = (chosen.prob.T, chosen.next_state.T)  # [K, S]
+
+    def successor_major_chain(mdp, actions):
+        """[K, S] columns, the chain a GPU solve of MPI sweeps (its [K, A, S] copy dropped)."""
+        backups = mdp.transition.solver_backups(
+            mdp.reward, mdp.discount, mdp.terminal, mdp.action_mask, "gpu"
+        )
+        return backups.restrict(actions)
+
+    chosen_columns = jax.jit(successor_major_chain)(mdp, actions)
     variants.update(
         {
             "policy chain, [S, K] rows (library ChosenRows.expect)": (
@@ -168,6 +182,11 @@ def measure(num_states: int, repeats: int, selected: list[str] | None) -> list[d
                     p[k] * v.at[n[k]].get(mode="promise_in_bounds") for k in range(p.shape[0])
                 ),
                 (*chosen_first, values),
+                8 * num_states * SUCCESSORS,
+            ),
+            "policy chain, [K, S] (library SuccessorMajorChain.expect)": (
+                lambda columns, v: columns.expect(v)[:, 0],
+                (chosen_columns, values),
                 8 * num_states * SUCCESSORS,
             ),
         }
@@ -204,19 +223,22 @@ def measure(num_states: int, repeats: int, selected: list[str] | None) -> list[d
             }
         )
         print(rows[-1], flush=True)
-    rows += solves(mdp, repeats=max(3, repeats // 5))
+    rows += solves(mdp, repeats=max(3, repeats // 5), selected=selected)
     return rows
 
 
-def solves(mdp: jaxmdp.MDP, repeats: int) -> list[dict]:
-    """The library's solvers on the same MDP: whole solves to tol 1e-3 (the layout's
-    preparation, the sweeps, the stopping statistics and the greedy policy) with their sweep
-    counts."""
+def solves(mdp: jaxmdp.MDP, repeats: int, selected: list[str] | None = None) -> list[dict]:
+    """The library's solvers on the same MDP: whole solves to tol 1e-3 under jit (the layout's
+    preparation, on a GPU the successor-major copy; the sweeps, the stopping statistics and
+    the greedy policy) with their sweep counts. ``selected``: only the solves whose name holds
+    one of these words (None: all)."""
     rows = []
     for name, solve in {
         "value_iteration(tol=1e-3), whole solve": jaxmdp.value_iteration,
         "modified_policy_iteration(tol=1e-3), whole solve": jaxmdp.modified_policy_iteration,
     }.items():
+        if selected and not any(word in name for word in selected):
+            continue
         timing = time_compiled(lambda m, solve=solve: solve(m, tol=1e-3), mdp, repeats=repeats)
         solution = jax.jit(lambda m, solve=solve: solve(m, tol=1e-3))(mdp)
         rows.append(

@@ -7,7 +7,10 @@ pytree implementing the operations :mod:`jaxmdp.mdp` lists (``expect``, ``push``
 
 - :class:`DenseTransition`: ``prob [S, A, S]``;
 - :class:`SparseTransition`: ``next_state [S, A, K]`` and ``prob [S, A, K]``, whose
-  ``restrict`` gives :class:`ChosenRows`, the chain of one action per state.
+  ``restrict`` gives :class:`ChosenRows`, the chain of one action per state, and whose
+  ``solver_backups`` gives, on a GPU, :class:`SuccessorMajorBackups`: a solve's backups over
+  a ``[K, A, S]`` copy, with policy chains of ``[K, S]`` columns
+  (:class:`SuccessorMajorChain`).
 
 Shared with the grid and structured layouts: :func:`inverse_cdf` (successor draws),
 :class:`OneActionChain` (their ``restrict`` results) and :func:`probabilities_by_expect`.
@@ -124,8 +127,9 @@ class DenseTransition(PairRows):
         check_probabilities("transition", prob)
 
 
-#: The platforms (``jax.Device.platform``) on which the sparse layout's optimality backup
-#: reads a successor-major copy (:meth:`SparseTransition.optimality_operator`);
+#: The platforms (``jax.Device.platform``) on which the sparse layout's solver backups (value
+#: iteration's sweeps, modified policy iteration's greedy steps and evaluation sweeps) read a
+#: successor-major copy (:meth:`SparseTransition.solver_backups`);
 #: bench/bench_sparse_sweep.py times both forms.
 SUCCESSOR_MAJOR_BACKENDS = frozenset({"gpu"})
 
@@ -194,6 +198,48 @@ class SparseTransition(PairRows):
 
         return ChosenRows(next_state=chosen(self.next_state), prob=chosen(self.prob))
 
+    def solver_backups(
+        self,
+        reward: jax.Array,
+        discount: jax.Array,
+        terminal: jax.Array,
+        action_mask: jax.Array,
+        platform: str,
+    ) -> SuccessorMajorBackups | None:
+        """The Bellman backups a solve on ``platform`` sweeps with, prepared once, outside its
+        loop (:func:`jaxmdp.bellman.solver_backups`).
+
+        On a GPU (``platform`` in ``SUCCESSOR_MAJOR_BACKENDS``) the successors are copied
+        here, once, into ``[K, A, S]`` (states innermost): :class:`SuccessorMajorBackups`,
+        whose backups sum the K gathered terms over the leading axis, where neighbouring
+        threads read neighbouring states, and whose policy chains read ``[K, S]`` columns
+        (bench/bench_sparse_sweep.py times these forms against the row sums over [S, A, K];
+        bench/RESULTS.md). The copy doubles the layout's memory for the solve
+        (:meth:`optimality_operator_bytes`). Elsewhere (the CPU gathers column by column,
+        :mod:`jaxmdp.gathers`) and for one action per state: None, the MDP's own operations
+        serve.
+
+        Args:
+          reward: [S, A]; discount: []; terminal: [S] bool; action_mask: [S, A] bool;
+          platform: where the loop runs (``jax.Device.platform``).
+
+        Returns:
+          :class:`SuccessorMajorBackups`, equal to the generic backups within float rounding
+          (the K terms are added in another order), or None.
+        """
+        if platform not in SUCCESSOR_MAJOR_BACKENDS or self.num_actions == 1:
+            return None
+        return SuccessorMajorBackups(
+            next_state=jnp.transpose(self.next_state, (2, 1, 0)),
+            prob=jnp.transpose(self.prob, (2, 1, 0)),
+            reward=reward.T,
+            available_reward=jnp.where(
+                action_mask, jnp.where(terminal[:, None], 0.0, reward), -jnp.inf
+            ).T,
+            terminal=terminal,
+            discount=discount,
+        )
+
     def optimality_operator(
         self,
         reward: jax.Array,
@@ -203,16 +249,9 @@ class SparseTransition(PairRows):
         platform: str,
     ) -> Callable[[jax.Array], jax.Array] | None:
         """The optimality backup V -> max over available a of R(s, a) + gamma E[V(s') | s, a]
-        (0 on terminal states), as :func:`jaxmdp.bellman.optimality_backup` computes it.
-
-        On a GPU (``platform`` in ``SUCCESSOR_MAJOR_BACKENDS``) the successors are copied
-        here, once, into ``[K, A, S]`` (states innermost) and unavailable actions' rewards set
-        to -inf: each sweep of a solver's loop then sums the K gathered terms over the leading
-        axis, where neighbouring threads read neighbouring states, and takes the maximum over
-        A elementwise over [S] rows (bench/bench_sparse_sweep.py times it against the row sums
-        over [S, A, K]; bench/RESULTS.md). The copy doubles the layout's memory for the solve
-        (:meth:`optimality_operator_bytes`). Elsewhere (the CPU gathers column by column,
-        :mod:`jaxmdp.gathers`) and for one action per state it is the generic backup.
+        (0 on terminal states), as :func:`jaxmdp.bellman.optimality_backup` computes it: on a
+        GPU that of :meth:`solver_backups` (the successor-major copy, made here once), else
+        None, the generic backup.
 
         Args:
           reward: [S, A]; discount: []; terminal: [S] bool; action_mask: [S, A] bool;
@@ -222,26 +261,12 @@ class SparseTransition(PairRows):
           ``backup(values [S]) -> [S]``, equal to the generic backup within float rounding
           (the K terms are added in another order); None where the generic backup serves.
         """
-        if platform not in SUCCESSOR_MAJOR_BACKENDS or self.num_actions == 1:
-            return None
-        reward_rows = jnp.where(action_mask, reward, -jnp.inf).T  # [A, S]
-        prob = jnp.transpose(self.prob, (2, 1, 0))  # [K, A, S]
-        next_state = jnp.transpose(self.next_state, (2, 1, 0))
-
-        def backup(values: jax.Array) -> jax.Array:
-            live = jnp.where(terminal, 0.0, values)
-            gathered = live.at[next_state].get(mode="promise_in_bounds")  # in range: validated
-            dtype = jnp.promote_types(prob.dtype, live.dtype)
-            expected = jnp.sum(prob.astype(dtype) * gathered, axis=0)  # [A, S]
-            q = reward_rows + discount * expected
-            best = functools.reduce(jnp.maximum, [q[a] for a in range(q.shape[0])])
-            return jnp.where(terminal, 0.0, best)
-
-        return backup
+        backups = self.solver_backups(reward, discount, terminal, action_mask, platform)
+        return None if backups is None else backups.optimality_backup
 
     def optimality_operator_bytes(self, platform: str) -> int:
-        """Bytes :meth:`optimality_operator` prepares on ``platform``: a copy of the
-        successor arrays on a GPU, none elsewhere."""
+        """Bytes :meth:`solver_backups` (and so :meth:`optimality_operator`) prepares on
+        ``platform``: a copy of the successor arrays on a GPU, none elsewhere."""
         if platform not in SUCCESSOR_MAJOR_BACKENDS or self.num_actions == 1:
             return 0
         return int(self.prob.nbytes + self.next_state.nbytes)
@@ -373,3 +398,99 @@ class ChosenRows:
         weights = self.prob.astype(dtype) * policy_probs.astype(dtype)
         rows = jnp.broadcast_to(jnp.arange(num_states)[:, None], self.next_state.shape)
         return jnp.zeros((num_states, num_states), dtype).at[rows, self.next_state].add(weights)
+
+
+@pytree_dataclass
+class SuccessorMajorBackups:
+    """The Bellman backups of a sparse MDP over a successor-major copy of its layout, made
+    once per solve on a GPU (:meth:`SparseTransition.solver_backups`): ``next_state`` and
+    ``prob`` ``[K, A, S]``, states innermost, so that neighbouring threads read neighbouring
+    states. The backups sum the K gathered terms over the leading axis and take the maximum
+    over A elementwise over [S] rows; each equals its generic counterpart in
+    :mod:`jaxmdp.bellman` within float rounding (the K terms are added in another order).
+    Ties between actions break as :func:`jaxmdp.bellman.masked_argmax` breaks them (the first
+    maximising available action), and an unavailable action is never chosen.
+    """
+
+    next_state: jax.Array  # [K, A, S] int32
+    prob: jax.Array  # [K, A, S]
+    reward: jax.Array  # [A, S]: R(s, a)
+    available_reward: jax.Array  # [A, S]: R(s, a) (0 on terminal states), -inf if unavailable
+    terminal: jax.Array  # [S] bool
+    discount: jax.Array  # []
+
+    @property
+    def num_states(self) -> int:
+        return self.prob.shape[-1]
+
+    @property
+    def num_actions(self) -> int:
+        return self.prob.shape[-2]
+
+    def expect_per_action(self, values: jax.Array) -> jax.Array:
+        """values [S] -> [A, S]: sum_k prob[k, a, s] values[next_state[k, a, s]], action-major
+        (the transpose of :meth:`SparseTransition.expect`)."""
+        gathered = values.at[self.next_state].get(mode="promise_in_bounds")  # validated
+        dtype = jnp.promote_types(self.prob.dtype, values.dtype)
+        return jnp.sum(self.prob.astype(dtype) * gathered, axis=0)
+
+    def _available_q_rows(self, values: jax.Array) -> jax.Array:
+        """values [S] -> [A, S]: Q(s, a) where a is available (0 on terminal states), -inf
+        where it is not: the input of :func:`jaxmdp.bellman.masked_max`, action-major."""
+        expected = self.expect_per_action(jnp.where(self.terminal, 0.0, values))
+        return self.available_reward + self.discount * jnp.where(self.terminal, 0.0, expected)
+
+    def q_values(self, values: jax.Array) -> jax.Array:
+        """values [S] -> [S, A]: Q(s, a) = R(s, a) + gamma E[V(s') | s, a] with V = 0 on
+        terminal states, whose rows are 0 (:func:`jaxmdp.bellman.q_values`; unavailable
+        actions keep their q-values)."""
+        expected = self.expect_per_action(jnp.where(self.terminal, 0.0, values))
+        q = (self.reward + self.discount * expected).T
+        return jnp.where(self.terminal[:, None], 0.0, q)
+
+    def optimality_backup(self, values: jax.Array) -> jax.Array:
+        """values [S] -> [S]: (T V)(s), the maximum of Q(s, a) over available actions."""
+        q = self._available_q_rows(values)
+        return functools.reduce(jnp.maximum, [q[a] for a in range(q.shape[0])])
+
+    def greedy_backup(self, values: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """values [S] -> (T V [S], the greedy policy [S] int32): the maximum of Q(s, a) over
+        available actions and the first available action attaining it."""
+        q = self._available_q_rows(values)
+        best = functools.reduce(jnp.maximum, [q[a] for a in range(q.shape[0])])
+        return best, jnp.argmax(q, axis=0).astype(jnp.int32)
+
+    def restrict(self, actions: jax.Array) -> SuccessorMajorChain:
+        """actions [S] int -> the chain under them, read from the copy: ``[K, S]`` columns."""
+        states = jnp.arange(self.num_states)
+
+        def chosen(x: jax.Array) -> jax.Array:
+            # In range by construction (greedy actions): see SparseTransition.restrict.
+            return x.at[:, actions, states].get(mode="promise_in_bounds")
+
+        return SuccessorMajorChain(next_state=chosen(self.next_state), prob=chosen(self.prob))
+
+
+@pytree_dataclass
+class SuccessorMajorChain:
+    """The chain of a sparse MDP under one action per state, successor-major
+    (:meth:`SuccessorMajorBackups.restrict`): ``next_state [K, S]`` and ``prob [K, S]``, with
+    ``expect(values [S]) -> [S, 1]`` summing the K gathered terms over the leading axis. It
+    equals :class:`ChosenRows` of the same actions within float rounding."""
+
+    next_state: jax.Array
+    prob: jax.Array
+
+    @property
+    def num_states(self) -> int:
+        return self.prob.shape[-1]
+
+    @property
+    def num_actions(self) -> int:
+        return 1
+
+    def expect(self, values: jax.Array) -> jax.Array:
+        """values [S] -> [S, 1]: sum_k prob[k, s] values[next_state[k, s]]."""
+        gathered = values.at[self.next_state].get(mode="promise_in_bounds")  # validated
+        dtype = jnp.promote_types(self.prob.dtype, values.dtype)
+        return jnp.sum(self.prob.astype(dtype) * gathered, axis=0)[:, None]

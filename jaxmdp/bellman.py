@@ -10,8 +10,10 @@ Reference: Puterman, "Markov Decision Processes" (1994), ch. 6; Sutton & Barto (
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -34,20 +36,25 @@ def q_values(mdp: MDP, values: jax.Array) -> jax.Array:
     return jnp.where(mdp.terminal[:, None], 0.0, q)
 
 
-# Up to this many actions, masked_max is an elementwise maximum of the A columns: XLA then fuses
-# it with the q-values' producer into one pass over the states, where a reduction over a short
-# last axis is a separate pass over [S, A] (the same values; faster on the grid layout's
-# sweep: bench/RESULTS.md).
+# Up to this many actions, row_max is an elementwise maximum of the A columns: XLA then fuses
+# it with the values' producer into one pass, where a reduction over a short last axis is a
+# separate pass over [..., A] (the same values; faster on the grid layout's sweep and in the
+# learners' steps: bench/RESULTS.md).
 ELEMENTWISE_MAX_ACTIONS = 8
+
+
+def row_max(rows: jax.Array) -> jax.Array:
+    """[..., A] -> [...]: the maximum over the last axis (exactly ``jnp.max(rows, -1)``; an
+    elementwise chain over the columns up to ``ELEMENTWISE_MAX_ACTIONS`` of them)."""
+    num_actions = rows.shape[-1]
+    if num_actions > ELEMENTWISE_MAX_ACTIONS:
+        return jnp.max(rows, axis=-1)
+    return functools.reduce(jnp.maximum, [rows[..., a] for a in range(num_actions)])
 
 
 def masked_max(mdp: MDP, q: jax.Array) -> jax.Array:
     """[S, A] -> [S]: the maximum over available actions."""
-    masked = jnp.where(mdp.action_mask, q, -jnp.inf)
-    num_actions = masked.shape[-1]
-    if num_actions > ELEMENTWISE_MAX_ACTIONS:
-        return jnp.max(masked, axis=-1)
-    return functools.reduce(jnp.maximum, [masked[..., a] for a in range(num_actions)])
+    return row_max(jnp.where(mdp.action_mask, q, -jnp.inf))
 
 
 def masked_argmax(mdp: MDP, q: jax.Array) -> jax.Array:
@@ -77,6 +84,54 @@ def optimality_operator(mdp: MDP, platform: str | None = None) -> Callable[[jax.
         mdp.reward, mdp.discount, mdp.terminal, mdp.action_mask, platform
     )
     return backup or functools.partial(optimality_backup, mdp)
+
+
+@dataclasses.dataclass(frozen=True)
+class MDPBackups:
+    """The backups of a solve through the MDP's own operations (:func:`solver_backups` where
+    the layout prepares none): ``optimality_backup`` is :func:`optimality_operator`'s."""
+
+    mdp: MDP
+    optimality_backup: Callable[[jax.Array], jax.Array]  # values [S] -> [S]
+
+    def greedy_backup(self, values: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """values [S] -> (T V [S], the greedy policy [S] int32): :func:`masked_max` and
+        :func:`masked_argmax` of :func:`q_values`."""
+        q = q_values(self.mdp, values)
+        return masked_max(self.mdp, q), masked_argmax(self.mdp, q)
+
+    def q_values(self, values: jax.Array) -> jax.Array:
+        """values [S] -> [S, A]: :func:`q_values`."""
+        return q_values(self.mdp, values)
+
+    def restrict(self, actions: jax.Array) -> Any:
+        """actions [S] int -> the layout's chain of one action per state (its ``restrict``,
+        with ``expect(values [S]) -> [S, 1]``), or None for a layout without one."""
+        restrict = getattr(self.mdp.transition, "restrict", None)
+        return None if restrict is None else restrict(actions)
+
+
+def solver_backups(mdp: MDP, platform: str | None = None) -> Any:
+    """The backups a solver's loop sweeps with, prepared once, outside the loop: an object
+    with ``optimality_backup(values [S]) -> [S]``, ``greedy_backup(values [S]) -> (T V [S],
+    policy [S] int32)``, ``q_values(values [S]) -> [S, A]`` and ``restrict(actions [S]) ->``
+    a chain with ``expect(values [S]) -> [S, 1]`` (or None). ``platform`` as in
+    :func:`optimality_operator`.
+
+    A layout may provide ``solver_backups(reward, discount, terminal, action_mask,
+    platform)`` (the sparse layout's successor-major copy on a GPU,
+    :class:`jaxmdp.array_layouts.SuccessorMajorBackups`) or return None; the others, and
+    None, get :class:`MDPBackups`. Either way the backups equal :func:`optimality_backup`,
+    :func:`masked_max` and :func:`masked_argmax` of :func:`q_values`, and the layout's
+    ``restrict`` within float rounding, ties broken alike (the first maximising available
+    action).
+    """
+    prepare = getattr(mdp.transition, "solver_backups", None)
+    platform = jax.default_backend() if platform is None else platform
+    prepared = prepare and prepare(
+        mdp.reward, mdp.discount, mdp.terminal, mdp.action_mask, platform
+    )
+    return prepared or MDPBackups(mdp, optimality_operator(mdp, platform))
 
 
 def policy_probabilities(policy: jax.Array, num_actions: int) -> jax.Array:

@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxmdp import arguments
+from jaxmdp.bellman import ELEMENTWISE_MAX_ACTIONS, row_max
 
 Schedule = Callable[[jax.Array], jax.Array]
 Hyperparameter = Any  # a number, an array leaf, or a Schedule
@@ -61,15 +62,25 @@ def _index(u: jax.Array, count) -> jax.Array:
 def greedy_action(q: jax.Array, uniforms: jax.Array) -> jax.Array:
     """[] int32 the ``floor(n u1)``-th of the n maximisers of ``q [A]`` (in index order)."""
     chex.assert_rank([q, uniforms], [1, 1])
-    is_best = q >= jnp.max(q)
-    rank = jnp.cumsum(is_best.astype(jnp.int32))  # 1-based rank among the maximisers
-    chosen = _index(uniforms[1], rank[-1])
-    return jnp.argmax(is_best & (rank == chosen + 1)).astype(jnp.int32)
+    is_best = q >= row_max(q)
+    num_actions = q.shape[0]
+    if num_actions > ELEMENTWISE_MAX_ACTIONS:
+        rank = jnp.cumsum(is_best.astype(jnp.int32))  # 1-based rank among the maximisers
+        chosen = _index(uniforms[1], rank[-1])
+        return jnp.argmax(is_best & (rank == chosen + 1)).astype(jnp.int32)
+    # A few actions: the same choice as elementwise operations over the columns, which XLA
+    # fuses with their neighbours (a cumsum and an argmax are passes of their own).
+    chosen = _index(uniforms[1], jnp.sum(is_best.astype(jnp.int32)))
+    action, before = jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32)
+    for a in range(num_actions):  # the maximiser with `chosen` maximisers before it
+        action = jnp.where(is_best[a] & (before == chosen), a, action)
+        before = before + is_best[a].astype(jnp.int32)
+    return action
 
 
 def greedy_probs(q: jax.Array) -> jax.Array:
     """[A] uniform over the maximisers of ``q``."""
-    is_best = (q >= jnp.max(q)).astype(q.dtype)
+    is_best = (q >= row_max(q)).astype(q.dtype)
     return is_best / jnp.sum(is_best)
 
 

@@ -574,7 +574,7 @@ def _episodic_rounds(loop, state, threshold_of, error_of, tol):
 
 
 def _greedy_solution(
-    mdp, backed_up, iterations, progress, tol, rounding, episodic, threshold=None
+    mdp, backups, backed_up, iterations, progress, tol, rounding, episodic, threshold=None
 ) -> Solution:
     """The Solution for the last backup ``backed_up`` = T V: the policy is greedy for it; the
     values are its MacQueen midpoint where the loop stopped on the span rule (discount < 1,
@@ -584,7 +584,8 @@ def _greedy_solution(
     gamma / (1 - gamma) mean(D) would multiply that noise. ``error_bound`` is
     :meth:`_Progress.midpoint_error` or :meth:`_Progress.endpoint_error`
     (discount < 1) or :func:`_episodic_error` (discount 1); ``converged`` is
-    ``error_bound <= tol``."""
+    ``error_bound <= tol``. ``backups`` (the solve's :func:`jaxmdp.bellman.solver_backups`)
+    give the q-values and the greedy policy."""
     endpoint_bound = progress.endpoint_error(mdp.discount, rounding)
     if threshold is None:
         shift, loop_bound = 0.0, endpoint_bound
@@ -598,8 +599,8 @@ def _greedy_solution(
         midpoint_bound = progress.midpoint_error(mdp.discount, rounding)
         loop_bound = jnp.where(shifted, midpoint_bound, endpoint_bound)
     values = jnp.where(mdp.terminal, 0.0, backed_up + shift)
-    q = bellman.q_values(mdp, values)
-    policy = bellman.greedy_policy(mdp, backed_up)
+    q = backups.q_values(values)
+    policy = backups.greedy_backup(backed_up)[1]
     residual = jnp.where(mdp.terminal, 0.0, bellman.masked_max(mdp, q) - values)
     check = _ValuesCheck.of(mdp, values, residual, rounding, q)
 
@@ -783,9 +784,11 @@ def value_iteration(
         check_every=check_every,
     )
     traced = not is_concrete(mdp, initial_values, tol)
-    platform = jax.default_backend() if traced else _platform_of(mdp)  # where the loop runs
+    platform = None if traced else _platform_of(mdp)  # where the loop runs (None: where lowered)
     check_terminal_reachable(mdp)
-    check_working_memory(mdp, "value_iteration", operator_platform=platform)
+    check_working_memory(
+        mdp, "value_iteration", operator_platform=platform or jax.default_backend()
+    )
     check_every = _check_sweeps_per_check(check_every)
     if unroll is None:
         unroll = UNROLL.get(jax.default_backend(), 1)
@@ -821,6 +824,19 @@ UNROLL = {"gpu": 8}
 SMALL_KERNEL_PLATFORMS = ("cuda",)
 #: The ``jax.lax.platform_dependent`` names of a GPU backend (``device.platform == "gpu"``).
 _GPU_PLATFORMS = ("cuda", "rocm")
+
+
+def _where_lowered(solve: Callable[[str], Solution], mdp: MDP) -> Solution:
+    """``solve(platform)`` for the platform the program is lowered for: a traced solve (its
+    arrays are tracers, so where they live is unknown) whose layout prepares a GPU form of its
+    backups (:func:`jaxmdp.bellman.solver_backups`) traces both forms, and
+    ``jax.lax.platform_dependent`` keeps the GPU one in GPU programs, the other elsewhere (a
+    jitted solve of CPU arrays on a GPU machine runs the CPU form); other layouts trace once."""
+    prepared_bytes = getattr(mdp.transition, "optimality_operator_bytes", None)
+    if prepared_bytes is None or prepared_bytes("gpu") == 0:
+        return solve(jax.default_backend())  # the same backups everywhere
+    on_gpu = dict.fromkeys(_GPU_PLATFORMS, lambda: solve("gpu"))
+    return jax.lax.platform_dependent(default=lambda: solve("cpu"), **on_gpu)
 
 
 def _kernel_platforms(mdp: MDP, traced: bool) -> tuple[str, ...]:
@@ -870,8 +886,27 @@ def _value_iteration(
     certified_tol=None,
     platform=None,
 ):
+    if platform is None:
+        return _where_lowered(
+            lambda where: _value_iteration(
+                mdp,
+                tol,
+                max_iterations,
+                initial_values,
+                num_iterations,
+                unroll,
+                progress_every,
+                check_every,
+                kernel_platforms,
+                episodic,
+                certified_tol,
+                where,
+            ),
+            mdp,
+        )
     certified_tol = tol if certified_tol is None else certified_tol
-    backup = bellman.optimality_operator(mdp, platform)
+    backups = bellman.solver_backups(mdp, platform)  # prepared once, for every sweep
+    backup = backups.optimality_backup
     rounding = _Rounding.of(mdp)
     given_start = initial_values
     if initial_values is None:
@@ -888,7 +923,7 @@ def _value_iteration(
         )
         # V_k itself is returned (no midpoint shift), so only the sup rule guarantees it.
         return _greedy_solution(
-            mdp, values, num_iterations, progress, certified_tol, rounding, episodic
+            mdp, backups, values, num_iterations, progress, certified_tol, rounding, episodic
         )
 
     def keep_going(carry):
@@ -952,7 +987,7 @@ def _value_iteration(
             tol,
         )
     return _greedy_solution(
-        mdp, values, iterations, progress, certified_tol, rounding, episodic, threshold
+        mdp, backups, values, iterations, progress, certified_tol, rounding, episodic, threshold
     )
 
 
@@ -987,8 +1022,11 @@ class _Chain:
     sparse :class:`jaxmdp.mdp.ChosenRows` [S, K]), so a product reads 1/A of the layout; on a
     grid each cell's action (:class:`jaxmdp.grid.ChosenMoves`), so a product makes no [S, A]
     array; on the structured layout its functions at those actions only
-    (:class:`jaxmdp.structured.ChosenActions`, 1/A of the evaluations). For probabilities (or
-    layouts without ``restrict``) it mixes ``expect`` over actions.
+    (:class:`jaxmdp.structured.ChosenActions`, 1/A of the evaluations). Given a solve's
+    ``backups`` (:func:`jaxmdp.bellman.solver_backups`) it takes their ``restrict``: on a GPU
+    the sparse layout's successor-major [K, S] columns
+    (:class:`jaxmdp.array_layouts.SuccessorMajorChain`). For probabilities (or layouts
+    without ``restrict``) it mixes ``expect`` over actions.
     """
 
     mdp: MDP
@@ -997,15 +1035,18 @@ class _Chain:
     reward: jax.Array  # [S]
 
     @classmethod
-    def of(cls, mdp: MDP, policy: jax.Array) -> _Chain:
+    def of(cls, mdp: MDP, policy: jax.Array, backups: Any = None) -> _Chain:
         dtype = mdp.reward.dtype
-        if jnp.issubdtype(policy.dtype, jnp.integer) and hasattr(mdp.transition, "restrict"):
+        restricted = None
+        if jnp.issubdtype(policy.dtype, jnp.integer):
             actions = policy.astype(jnp.int32)
-            restricted = mdp.transition.restrict(actions)
+            source = mdp.transition if backups is None else backups
+            restrict = getattr(source, "restrict", None)
+            restricted = None if restrict is None else restrict(actions)
+        if restricted is not None:
             reward = jnp.take_along_axis(mdp.reward, actions[:, None], axis=1)[:, 0]
             probs = jnp.zeros((), dtype)
         else:
-            restricted = None
             probs = bellman.policy_probabilities(policy, mdp.num_actions).astype(dtype)
             reward = jnp.sum(probs * mdp.reward, axis=-1)
         return cls(mdp, restricted, probs, jnp.where(mdp.terminal, 0.0, reward))
@@ -1461,6 +1502,12 @@ def modified_policy_iteration(
     (``error_bound``, ``converged``, the precision floor, discount 1 through the greedy
     policy's expected steps, the eager warning) is value iteration's.
     ``iterations`` counts improvement steps.
+
+    On a GPU a sparse MDP's greedy steps and evaluation sweeps read a successor-major copy
+    of its layout, made once per solve (:func:`jaxmdp.bellman.solver_backups`: ``[K, A, S]``
+    for the greedy step, each policy's ``[K, S]`` columns for its sweeps), as value
+    iteration's sweeps do; the copy doubles the layout's memory while the solve runs
+    (counted by the memory check). Values equal the other form's within float rounding.
     """
     target_tol, certified_tol = _checked_tolerances(
         mdp,
@@ -1469,8 +1516,12 @@ def modified_policy_iteration(
         max_iterations=max_iterations,
         progress_every=progress_every,
     )
+    traced = not is_concrete(mdp, tol)
+    platform = None if traced else _platform_of(mdp)  # where the loop runs (None: where lowered)
     check_terminal_reachable(mdp)
-    check_working_memory(mdp, "modified_policy_iteration")
+    check_working_memory(
+        mdp, "modified_policy_iteration", operator_platform=platform or jax.default_backend()
+    )
     solution = _modified_policy_iteration(
         mdp,
         target_tol,
@@ -1479,6 +1530,7 @@ def modified_policy_iteration(
         progress_every,
         _episodic_flag(mdp),
         certified_tol,
+        platform,
     )
     _warn_if_uncertified(
         "modified_policy_iteration", mdp, solution, tol, certified_tol, max_iterations
@@ -1486,7 +1538,7 @@ def modified_policy_iteration(
     return implicit.attach_solution(mdp, solution)  # gradients through V* = T_greedy V*
 
 
-@_solver_program(static_argnames=("progress_every", "episodic"))
+@_solver_program(static_argnames=("progress_every", "episodic", "platform"))
 def _modified_policy_iteration(
     mdp,
     tol,
@@ -1495,21 +1547,34 @@ def _modified_policy_iteration(
     progress_every=None,
     episodic=None,
     certified_tol=None,
+    platform=None,
 ) -> Solution:
+    if platform is None:
+        return _where_lowered(
+            lambda where: _modified_policy_iteration(
+                mdp,
+                tol,
+                max_iterations,
+                evaluation_sweeps,
+                progress_every,
+                episodic,
+                certified_tol,
+                where,
+            ),
+            mdp,
+        )
     certified_tol = tol if certified_tol is None else certified_tol
     rounding = _Rounding.of(mdp)
     span_limit = 2.0 * _stopping_threshold(mdp.discount, tol)
-
-    def backup(values):
-        q = bellman.q_values(mdp, values)
-        return bellman.masked_max(mdp, q), bellman.masked_argmax(mdp, q)
+    backups = bellman.solver_backups(mdp, platform)  # prepared once, for every iteration
+    backup = backups.greedy_backup  # values [S] -> (T V [S], greedy policy [S])
 
     def span(difference):
         difference = jnp.where(mdp.terminal, 0.0, difference)
         return jnp.max(difference) - jnp.min(difference)
 
     def partial_evaluation(policy, backed_up):
-        chain = _Chain.of(mdp, policy)
+        chain = _Chain.of(mdp, policy, backups)
 
         def keep_evaluating(carry):
             _, change, sweep = carry
@@ -1568,7 +1633,15 @@ def _modified_policy_iteration(
         )
     _, backed_up, _, progress, iterations, threshold = carry
     return _greedy_solution(
-        mdp, backed_up, iterations, progress, certified_tol, rounding, episodic, threshold
+        mdp,
+        backups,
+        backed_up,
+        iterations,
+        progress,
+        certified_tol,
+        rounding,
+        episodic,
+        threshold,
     )
 
 

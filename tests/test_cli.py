@@ -336,7 +336,8 @@ def test_solve_a_pymdptoolbox_file_matches_pymdptoolbox_and_writes_csv_and_npz(t
 
 def test_solve_progress_bar_gives_the_same_solution(tmp_path, capsys):
     """--progress draws the solver's own bar (progress_every) on stderr: the same iterations
-    and values as a call without it."""
+    and values as a call without it, to rounding (on a GPU the call without a bar runs the
+    small kernel, which has no progress callback: its sums round in their own order)."""
     import jaxmdp
     from jaxmdp import envs
 
@@ -349,7 +350,10 @@ def test_solve_progress_bar_gives_the_same_solution(tmp_path, capsys):
     direct = jaxmdp.value_iteration(jaxmdp.load(model))
     with np.load(out) as saved:
         assert int(saved["iterations"]) == int(direct.iterations)
-        np.testing.assert_array_equal(saved["values"], np.asarray(direct.values))
+        values = np.asarray(direct.values)
+        np.testing.assert_allclose(
+            saved["values"], values, rtol=0, atol=4 * np.finfo(values.dtype).eps
+        )
 
 
 @pytest.mark.parametrize("threshold, shown", [(44, True), (45, False)])

@@ -17,7 +17,7 @@ import pytest
 
 import jaxmdp
 import jaxmdp.envs as envs
-from jaxmdp import bayes, inverse, model, pg, solvers, td
+from jaxmdp import bayes, checks, inverse, model, pg, solvers, td
 from jaxmdp.transitions import Transitions
 
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
@@ -233,10 +233,15 @@ def odd_dense_mdp(seed: int = 0, num_states: int = 13, num_actions: int = 5):
 def test_an_eager_solve_compiles_its_solver_program_alone():
     """Concrete arrays, no transformation: no derivative can reach the result, so the
     implicit-gradient wrapper (its one-hot policy and custom_root program) is not built; a
-    solve of new values of the same shape compiles nothing."""
+    solve of new values of the same shape compiles nothing. Arrays numpy cannot read in
+    place (on a GPU) are validated by one device program of the rules
+    (:func:`jaxmdp.checks.broken_mdp_rule`), compiled once per shape as well."""
     mdp = odd_dense_mdp()
     programs = compiled_programs(lambda: jaxmdp.value_iteration(mdp, tol=1e-4))
-    assert len(programs) == 1, programs
+    expected = ["jit(_value_iteration)"]
+    if not checks.on_host(mdp):
+        expected.append("jit(_failed_rules)")
+    assert sorted(programs) == sorted(expected)
     other = mdp.replace(reward=mdp.reward + 1.0)
     assert compiles_of(lambda: jaxmdp.value_iteration(other, tol=1e-4)) == 0
 

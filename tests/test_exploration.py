@@ -87,3 +87,18 @@ def test_actions_follow_the_documented_rule_on_a_grid_of_uniforms():
     probs = jnp.array([0.5, 0.0, 0.25, 0.25])  # CDF 0.5, 0.5, 0.75, 1
     sampled = actions(lambda u: exploration.categorical_action(probs, u), 0.0)
     np.testing.assert_array_equal(sampled, [0] * 6 + [2] * 3 + [3] * 3)
+
+
+@pytest.mark.parametrize("num_actions", [4, 11])  # the elementwise form (A <= 8) and the scan
+def test_greedy_takes_the_documented_maximiser_for_every_tie_pattern(num_actions):
+    """greedy_action against the rule by hand (the floor(n u1)-th of the n maximisers, in
+    index order) for random tie patterns of A actions, at u1 in each of 24 cells of [0, 1)."""
+    rng = np.random.default_rng(num_actions)
+    grid = (np.arange(24) + 0.5) / 24
+    uniforms = jnp.stack([jnp.zeros(24), jnp.asarray(grid, jnp.float32)], axis=1)
+    for _ in range(40):
+        q = rng.integers(0, 3, num_actions).astype(np.float32)  # many ties
+        best = np.flatnonzero(q >= q.max())
+        want = [best[min(int(np.floor(u * best.size)), best.size - 1)] for u in grid]
+        got = jax.vmap(lambda u, q=jnp.asarray(q): exploration.greedy_action(q, u))(uniforms)
+        np.testing.assert_array_equal(np.asarray(got), want)

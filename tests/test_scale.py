@@ -240,24 +240,146 @@ def test_the_successor_major_backup_equals_the_generic_backup(monkeypatch, x64):
     )
 
 
-def test_value_iteration_picks_the_backup_for_where_its_loop_runs(monkeypatch):
-    """An eager solve passes the platform of the MDP's arrays to the layout's operator (a CPU
-    MDP on a machine whose default backend is a GPU gets the CPU's backup); under jit, where
-    the arrays are tracers, the default backend. Here the default backend reads "gpu"."""
-    mdp, _ = sparse_and_dense()
-    seen = []
-    operator = array_layouts.SparseTransition.optimality_operator
+def masked_terminal_sparse_mdps(num_states=60):
+    """MDPSolver's family with two terminal states and actions 1, 2 unavailable at every
+    fourth state, in float32-or-64 probabilities and in bfloat16 storage."""
+    next_state, prob, reward, discount = mdpsolver_family(num_states)
+    terminal = np.zeros(num_states, bool)
+    terminal[[3, 17]] = True
+    action_mask = np.ones((num_states, 5), bool)
+    action_mask[::4, 1:3] = False
+    mdp = jaxmdp.MDP.from_sparse(
+        next_state, prob, reward, discount, terminal=terminal, action_mask=action_mask
+    )
+    return {
+        "masked, terminal": mdp,
+        "bfloat16": mdp.replace(transition=mdp.transition.with_probability_dtype(jnp.bfloat16)),
+    }
+
+
+def test_the_successor_major_backups_give_the_generic_solves(monkeypatch, x64):
+    """Modified policy iteration through the GPU's successor-major backups (a greedy step over
+    the [K, A, S] copy, evaluation sweeps over [K, S] policy columns), here on whatever backend
+    runs the suite (``SUCCESSOR_MAJOR_BACKENDS`` set to it), gives the generic solve's values
+    within rounding and its policy, with terminal states, unavailable actions and bfloat16
+    storage, eagerly and under vmap; value iteration's final q-values and greedy policy (read
+    from the same backups) are the generic ones too. The backups themselves equal the generic
+    q-values, greedy step and chain to rounding."""
+    mdps = masked_terminal_sparse_mdps()
+    values = jnp.asarray(np.random.default_rng(5).normal(size=60))
+    actions = (jnp.arange(60) * 3) % 5
+    stacked = {name: jaxmdp.stack([m, m.replace(reward=-m.reward)]) for name, m in mdps.items()}
+
+    def solve_both(m):
+        return jaxmdp.modified_policy_iteration(m, tol=1e-9), jaxmdp.value_iteration(m, tol=1e-9)
+
+    def batched(m):
+        solution = jaxmdp.modified_policy_iteration(m, tol=1e-9)
+        return solution.values, solution.policy
+
+    generic = {name: solve_both(m) for name, m in mdps.items()}
+    generic_batch = {name: jax.vmap(batched)(m) for name, m in stacked.items()}
+    made = []
+    prepare = array_layouts.SparseTransition.solver_backups
 
     def spy(self, *args):
-        seen.append(args[-1])
-        return operator(self, *args)
+        made.append(prepare(self, *args))
+        return made[-1]
 
-    monkeypatch.setattr(array_layouts.SparseTransition, "optimality_operator", spy)
-    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    monkeypatch.setattr(array_layouts.SparseTransition, "solver_backups", spy)
+    monkeypatch.setattr(array_layouts, "SUCCESSOR_MAJOR_BACKENDS", {jax.default_backend()})
+    jax.clear_caches()  # the solvers' programs were traced with the generic backups
+    for name, m in mdps.items():
+        backups = bellman.solver_backups(m)
+        assert isinstance(backups, array_layouts.SuccessorMajorBackups), name
+        q = bellman.q_values(m, values)
+        np.testing.assert_allclose(backups.q_values(values), q, rtol=0, atol=1e-13)
+        best, policy = backups.greedy_backup(values)
+        np.testing.assert_allclose(best, bellman.masked_max(m, q), rtol=0, atol=1e-13)
+        np.testing.assert_array_equal(policy, bellman.masked_argmax(m, q))
+        chain = backups.restrict(actions)
+        assert chain.prob.shape == (20, 60)  # [K, S] columns
+        np.testing.assert_allclose(
+            chain.expect(values), m.transition.restrict(actions).expect(values), atol=1e-13
+        )
+        made.clear()
+        solutions = solve_both(m)
+        assert made and all(isinstance(b, array_layouts.SuccessorMajorBackups) for b in made)
+        for got, want in zip(solutions, generic[name], strict=True):
+            assert bool(got.converged), name
+            assert sup(got.values, want.values) <= 1e-9, name
+            np.testing.assert_allclose(got.q_values, want.q_values, rtol=0, atol=1e-9)
+            np.testing.assert_array_equal(got.policy, want.policy)
+        made.clear()
+        batch_values, batch_policy = jax.vmap(batched)(stacked[name])
+        assert made and all(isinstance(b, array_layouts.SuccessorMajorBackups) for b in made)
+        assert stacked[name].transition.prob.dtype == m.transition.prob.dtype  # bfloat16 kept
+        assert sup(batch_values, generic_batch[name][0]) <= 1e-9, name
+        np.testing.assert_array_equal(batch_policy, generic_batch[name][1])
+
+
+def test_the_successor_major_greedy_step_breaks_ties_as_masked_argmax(monkeypatch, x64):
+    """Actions 0 and 1 have the same rows and rewards (exact ties in either sum order) and
+    action 0 is the best at every state: the greedy step picks action 0 where it is available
+    and action 1 where only it is masked, never an unavailable action, as
+    ``bellman.masked_argmax`` does; a terminal state gets its first available action."""
+    next_state, prob, reward, discount = mdpsolver_family(40, num_actions=4)
+    next_state[:, 1], prob[:, 1] = next_state[:, 0], prob[:, 0]
+    reward[:, 0] = reward[:, 1] = 10.0
+    action_mask = np.ones((40, 4), bool)
+    action_mask[::3, 0] = False
+    action_mask[1, :2] = False
+    terminal = np.zeros(40, bool)
+    terminal[[3, 7]] = True  # 3: action 0 masked, so 1 is its first available action
+    mdp = jaxmdp.MDP.from_sparse(
+        next_state, prob, reward, discount, terminal=terminal, action_mask=action_mask
+    )
+    monkeypatch.setattr(array_layouts, "SUCCESSOR_MAJOR_BACKENDS", {jax.default_backend()})
+    backups = bellman.solver_backups(mdp)
+    assert isinstance(backups, array_layouts.SuccessorMajorBackups)
+    values = jnp.asarray(np.random.default_rng(6).normal(size=40))
+    _, policy = backups.greedy_backup(values)
+    want = bellman.masked_argmax(mdp, bellman.q_values(mdp, values))
+    np.testing.assert_array_equal(policy, want)
+    assert bool(jnp.all(mdp.action_mask[jnp.arange(40), policy]))
+    assert int(policy[0]) == 1 and int(policy[2]) == 0 and int(policy[3]) == 1
+    assert int(policy[1]) >= 2
+
+
+@pytest.mark.parametrize("solver", ["value_iteration", "modified_policy_iteration"])
+def test_a_solver_picks_the_backups_for_where_its_loop_runs(monkeypatch, solver):
+    """An eager solve passes the platform of the MDP's arrays to the layout's
+    ``solver_backups`` (a CPU MDP on a machine whose default backend is a GPU gets the MDP's
+    own backups); under jit, where the arrays are tracers, both forms are traced and the
+    program lowered for a GPU keeps the successor-major one, that lowered for the CPU the
+    other (``jax.lax.platform_dependent``): a CPU program holds no [K, A, S] copy."""
+    mdp, _ = sparse_and_dense()
+    solve = getattr(jaxmdp, solver)
+    seen = []
+    prepare = array_layouts.SparseTransition.solver_backups
+
+    def spy(self, *args):
+        backups = prepare(self, *args)
+        seen.append((args[-1], type(backups).__name__))
+        return backups
+
+    monkeypatch.setattr(array_layouts.SparseTransition, "solver_backups", spy)
+    with monkeypatch.context() as patched:
+        patched.setattr(jax, "default_backend", lambda: "gpu")
+        jax.clear_caches()
+        cpu = next(iter(mdp.reward.devices())).platform
+        solve(mdp, tol=1e-3)
+    assert seen and set(seen) == {(cpu, "NoneType")}
+    seen.clear()
     jax.clear_caches()
-    jaxmdp.value_iteration(mdp, tol=1e-3)
-    jax.jit(lambda m: jaxmdp.value_iteration(m, tol=1e-3).values)(mdp)
-    assert seen == [next(iter(mdp.reward.devices())).platform, "gpu"]
+    traced = jax.jit(lambda m: solve(m, tol=1e-3).values).trace(mdp)
+    assert set(seen) == {("gpu", "SuccessorMajorBackups"), ("cpu", "NoneType")}
+
+    def transposes(platforms):  # the successor-major copy is a transpose of [S, A, K] arrays
+        text = traced.lower(lowering_platforms=platforms).as_text()
+        return text.count("stablehlo.transpose")
+
+    assert transposes(("cpu",)) == 0 and transposes(("cuda",)) > 0
 
 
 def test_a_policy_chain_is_one_copy_of_the_chosen_rows(x64, on_the_cpu):
@@ -358,6 +480,22 @@ def test_a_problem_too_big_for_the_device_fails_before_allocation(monkeypatch):
     copy = sparse.transition.prob.nbytes + sparse.transition.next_state.nbytes
     on_gpu = placement.working_bytes(sparse, operator_platform="gpu")
     assert on_gpu - placement.working_bytes(sparse, operator_platform="cpu") == copy
+
+
+@pytest.mark.parametrize("solver", ["value_iteration", "modified_policy_iteration"])
+def test_the_memory_check_counts_the_successor_major_copy(monkeypatch, solver):
+    """With room for the solve but not for the GPU's successor-major copy, an eager solve of
+    a GPU MDP (``_platform_of`` reading "gpu") fails before allocating, naming the solver, and
+    the same solve of the CPU MDP runs."""
+    sparse, _ = sparse_and_dense()
+    solve = getattr(jaxmdp, solver)
+    copy = sparse.transition.prob.nbytes + sparse.transition.next_state.nbytes
+    room = placement.working_bytes(sparse, operator_platform="cpu") + copy // 2
+    monkeypatch.setattr(placement, "available_bytes", lambda device=None: room)
+    assert bool(solve(sparse, tol=1e-3).converged)
+    monkeypatch.setattr(solvers, "_platform_of", lambda mdp: "gpu")
+    with pytest.raises(MemoryError, match=rf"{solver} needs \d+ bytes"):
+        solve(sparse, tol=1e-3)
 
 
 def test_available_bytes_is_positive_on_this_device():

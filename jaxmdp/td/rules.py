@@ -18,6 +18,8 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from jaxmdp.bellman import row_max
+
 TRACES = ("accumulating", "replacing")
 
 
@@ -29,7 +31,7 @@ def q_learning_error(q_tm1, a_tm1, r_t, discount_t, q_t) -> jax.Array:
       discount_t: [] gamma, 0 if s_t is terminal; q_t: [A] values at s_t.
     """
     chex.assert_rank([q_tm1, a_tm1, r_t, discount_t, q_t], [1, 0, 0, 0, 1])
-    return r_t + discount_t * jnp.max(q_t) - q_tm1[a_tm1]
+    return r_t + discount_t * row_max(q_t) - q_tm1[a_tm1]
 
 
 def sarsa_error(q_tm1, a_tm1, r_t, discount_t, q_t, a_t) -> jax.Array:

@@ -312,7 +312,9 @@ def test_the_successor_major_backups_give_the_generic_solves(monkeypatch, x64):
             np.testing.assert_array_equal(got.policy, want.policy)
         made.clear()
         batch_values, batch_policy = jax.vmap(batched)(stacked[name])
-        assert made and all(isinstance(b, array_layouts.SuccessorMajorBackups) for b in made)
+        # traced: the forms of every platform are traced (solvers._where_lowered), this
+        # backend's program keeps the successor-major one
+        assert any(isinstance(b, array_layouts.SuccessorMajorBackups) for b in made)
         assert stacked[name].transition.prob.dtype == m.transition.prob.dtype  # bfloat16 kept
         assert sup(batch_values, generic_batch[name][0]) <= 1e-9, name
         np.testing.assert_array_equal(batch_policy, generic_batch[name][1])
@@ -347,12 +349,13 @@ def test_the_successor_major_greedy_step_breaks_ties_as_masked_argmax(monkeypatc
 
 
 @pytest.mark.parametrize("solver", ["value_iteration", "modified_policy_iteration"])
-def test_a_solver_picks_the_backups_for_where_its_loop_runs(monkeypatch, solver):
+def test_a_solver_picks_the_backups_for_where_its_loop_runs(monkeypatch, solver, on_the_cpu):
     """An eager solve passes the platform of the MDP's arrays to the layout's
     ``solver_backups`` (a CPU MDP on a machine whose default backend is a GPU gets the MDP's
     own backups); under jit, where the arrays are tracers, both forms are traced and the
     program lowered for a GPU keeps the successor-major one, that lowered for the CPU the
-    other (``jax.lax.platform_dependent``): a CPU program holds no [K, A, S] copy."""
+    other (``jax.lax.platform_dependent``): a CPU program holds no [K, A, S] copy. The MDP's
+    arrays are on the CPU (``on_the_cpu``)."""
     mdp, _ = sparse_and_dense()
     solve = getattr(jaxmdp, solver)
     seen = []
@@ -367,9 +370,8 @@ def test_a_solver_picks_the_backups_for_where_its_loop_runs(monkeypatch, solver)
     with monkeypatch.context() as patched:
         patched.setattr(jax, "default_backend", lambda: "gpu")
         jax.clear_caches()
-        cpu = next(iter(mdp.reward.devices())).platform
         solve(mdp, tol=1e-3)
-    assert seen and set(seen) == {(cpu, "NoneType")}
+    assert seen and set(seen) == {("cpu", "NoneType")}
     seen.clear()
     jax.clear_caches()
     traced = jax.jit(lambda m: solve(m, tol=1e-3).values).trace(mdp)
@@ -483,10 +485,10 @@ def test_a_problem_too_big_for_the_device_fails_before_allocation(monkeypatch):
 
 
 @pytest.mark.parametrize("solver", ["value_iteration", "modified_policy_iteration"])
-def test_the_memory_check_counts_the_successor_major_copy(monkeypatch, solver):
+def test_the_memory_check_counts_the_successor_major_copy(monkeypatch, solver, on_the_cpu):
     """With room for the solve but not for the GPU's successor-major copy, an eager solve of
     a GPU MDP (``_platform_of`` reading "gpu") fails before allocating, naming the solver, and
-    the same solve of the CPU MDP runs."""
+    the same solve of the CPU MDP (its arrays on the CPU: ``on_the_cpu``) runs."""
     sparse, _ = sparse_and_dense()
     solve = getattr(jaxmdp, solver)
     copy = sparse.transition.prob.nbytes + sparse.transition.next_state.nbytes

@@ -24,6 +24,10 @@ reported apart):
   summed, and the library's [K, S] chain of the successor-major copy
   (``SuccessorMajorBackups.restrict``, what a GPU solve of modified policy iteration sweeps;
   built here for the platform "gpu" whatever the device, so the row runs anywhere);
+- the parts of a GPU solve outside its sweeps: the preparation (the successor-major copy,
+  ``SparseTransition.solver_backups``) and one greedy step over it (``greedy_backup``,
+  what modified policy iteration's improvement and both solvers' final policy run), built
+  for "gpu" likewise;
 - ``value_iteration`` and ``modified_policy_iteration`` to tol 1e-3, whole solves through the
   library under jit (so on a GPU through its successor-major backups), with their sweep
   counts.
@@ -170,8 +174,26 @@ def measure(num_states: int, repeats: int, selected: list[str] | None) -> list[d
         return backups.restrict(actions)
 
     chosen_columns = jax.jit(successor_major_chain)(mdp, actions)
+
+    def prepared(mdp):
+        """The successor-major backups a GPU solve prepares once (the [K, A, S] copy)."""
+        return mdp.transition.solver_backups(
+            mdp.reward, mdp.discount, mdp.terminal, mdp.action_mask, "gpu"
+        )
+
+    backups = jax.jit(prepared)(mdp)
     variants.update(
         {
+            "preparation: the successor-major copy (SparseTransition.solver_backups)": (
+                prepared,
+                (mdp,),
+                16 * pairs,  # read once, written once
+            ),
+            "greedy step, [K, A, S] (library SuccessorMajorBackups.greedy_backup)": (
+                lambda b, v: b.greedy_backup(v),
+                (backups, values),
+                8 * pairs,
+            ),
             "policy chain, [S, K] rows (library ChosenRows.expect)": (
                 lambda rows, v: rows.expect(v)[:, 0],
                 (chosen, values),
@@ -207,7 +229,7 @@ def measure(num_states: int, repeats: int, selected: list[str] | None) -> list[d
         difference = None
         if name.startswith("policy chain"):
             difference = float(np.max(np.abs(np.asarray(output) - chain_reference)))
-        elif not name.startswith("floor"):
+        elif not name.startswith(("floor", "preparation")):
             difference = float(np.max(np.abs(np.asarray(output[0]) - reference)))
         rows.append(
             {

@@ -1,8 +1,9 @@
 """POMDP benchmark (issue 35): PBVI on the standard problems, its certified gap at b_0, the
 simulated value of its policy with a 95 % interval, compile and steady times apart, beside
-the published values; and the point-based backup's throughput (beliefs x alpha vectors x
-A x O per second) against the contraction's flop and memory limits measured in the same run
-and against a numpy implementation of the same backup.
+the published values (the belief set grown by the solver's default, HSVI's gap-driven
+trials; --expansion spread: PBVI's expansion); and the point-based backup's throughput
+(beliefs x alpha vectors x A x O per second) against the contraction's flop and memory
+limits measured in the same run and against a numpy implementation of the same backup.
 
 Problems: Tiger, Hallway, Hallway2 and Tag (SARSOP's example files, tests/data/pomdp/;
 TagAvoid.pomdp is Tag) and RockSample(4, 4), (5, 5), (7, 8) (jaxmdp.pomdp.rock_sample, the
@@ -22,11 +23,13 @@ here; the roofline is min(rate / flops per unit, bandwidth / bytes per unit), wh
 bytes are the contraction's operands and result read or written once.
 
 Usage: python bench/bench_pomdp.py [--quick] [--problems Tiger Hallway ...] [--no-throughput]
-[--no-exact] (--quick: fewer sweeps and episodes, without RockSample(7, 8) and the exact
-value, a small throughput size; --no-exact: without Tiger's exact value, which numpy computes
-on the host CPU in about a minute).
-Writes bench/results/pomdp-<device>.json (pomdp-quick-... with --quick) after every row, so
-a run cut short keeps the rows it finished (``complete`` false).
+[--no-exact] [--expansion gap|spread] (--quick: fewer sweeps and episodes, without
+RockSample(7, 8) and the exact value, a small throughput size; --no-exact: without Tiger's
+exact value, which numpy computes on the host CPU in about a minute). The CPU rows in
+bench/RESULTS.md: --problems Tiger Hallway "RockSample(4,4)".
+Writes bench/results/pomdp-<device>.json (pomdp-quick-... with --quick, pomdp-spread-...
+with --expansion spread) after every row, so a run cut short keeps the rows it finished
+(``complete`` false).
 """
 
 from __future__ import annotations
@@ -174,7 +177,7 @@ def solve_and_time(fn, *args, repeats: int, warmup: int):
     return result, {"compile_s": compile_s, "seconds": times[len(times) // 2]}
 
 
-def row(name: str, quick: bool, with_exact: bool) -> dict:
+def row(name: str, quick: bool, with_exact: bool, expansion: str = "gap") -> dict:
     build, full, quick_sizes = PROBLEMS[name]
     pomdp = build()
     max_beliefs, sweeps, episodes = quick_sizes if quick else full
@@ -188,6 +191,7 @@ def row(name: str, quick: bool, with_exact: bool) -> dict:
             tol=1e-3,
             max_beliefs=max_beliefs,
             max_iterations=sweeps,
+            expansion=expansion,
             corner_every=corner_every,
         )
 
@@ -228,6 +232,7 @@ def row(name: str, quick: bool, with_exact: bool) -> dict:
         "actions": pomdp.num_actions,
         "observations": pomdp.num_observations,
         "max_beliefs": max_beliefs,
+        "expansion": expansion,
         "beliefs": count,
         "vectors": int(jnp.sum(solution.mask)),
         "controller_nodes": int(jnp.sum(solution.policy.mask)),
@@ -436,10 +441,15 @@ def throughput_table(entry: dict) -> str:
 
 
 def markdown(rows: list[dict], throughput: dict | None, complete: bool) -> str:
+    expansion = rows[0]["expansion"] if rows else "gap"
+    grown = {
+        "gap": "the belief set grown by HSVI's gap-driven trials, `expansion='gap'`",
+        "spread": "the belief set grown by PBVI's expansion, `expansion='spread'`",
+    }[expansion]
     parts = [
-        "PBVI (`jaxmdp.pomdp_solvers.pbvi`, tol 1e-3 on the gap at b_0): `lower` is the exact "
-        "value of the returned finite-state controller (certified), `simulated` its Monte "
-        "Carlo value with the 95 % interval, `upper` the sawtooth bound on V*(b_0); "
+        f"PBVI (`jaxmdp.pomdp_solvers.pbvi`, tol 1e-3 on the gap at b_0, {grown}): `lower` is "
+        "the exact value of the returned finite-state controller (certified), `simulated` its "
+        "Monte Carlo value with the 95 % interval, `upper` the sawtooth bound on V*(b_0); "
         "`compile s` apart from `solve s` (steady state). `exact`: the numpy oracle "
         "(incremental pruning). `vectors at b_0`: max_k b_0 . alpha_k of the last sweep's "
         "vectors, which certify no policy (each values a plan that continues with vectors a "
@@ -478,18 +488,26 @@ def main() -> None:
     parser.add_argument(
         "--no-exact", action="store_true", help="leave out Tiger's exact value (numpy, CPU)"
     )
+    parser.add_argument(
+        "--expansion",
+        default="gap",
+        choices=["gap", "spread"],
+        help="how PBVI grows its belief set (default gap: HSVI's trials; spread: PBVI's)",
+    )
     args = parser.parse_args()
     names = args.problems
     if args.quick:
         names = [name for name in names if PROBLEMS[name][2] is not None]
-    suite = "pomdp-quick" if args.quick else "pomdp"
+    suite = "pomdp" + ("" if args.expansion == "gap" else f"-{args.expansion}")
+    suite += "-quick" if args.quick else ""
     throughput = None
     if not args.no_throughput:
         throughput = throughput_row(args.quick)
         print(throughput, flush=True)
     rows: list[dict] = []
     for index, name in enumerate(names):
-        rows.append(row(name, args.quick, with_exact=not (args.quick or args.no_exact)))
+        with_exact = not (args.quick or args.no_exact)
+        rows.append(row(name, args.quick, with_exact, args.expansion))
         print(rows[-1], flush=True)
         complete = index == len(names) - 1
         extra = {"throughput": throughput, "complete": complete, "searched": SEARCHED}

@@ -12,9 +12,14 @@ a numpy and scipy oracle.
 - :func:`pbvi` (Pineau, Gordon & Thrun 2003, "Point-based value iteration: an anytime
   algorithm for POMDPs", IJCAI) and :func:`perseus` (Spaan & Vlassis 2005, "Perseus:
   randomized point-based value iteration for POMDPs", JAIR 24): point-based backups at a
-  growing belief set, in fixed-capacity arrays with masks, from the blind lower bound,
-  beside a sawtooth upper bound (Hauskrecht 2000) from the fast informed bound's corner
-  values, improved by backups at the same beliefs. The result's ``lower`` and ``upper``
+  belief set of fixed capacity (arrays with masks), from the blind lower bound, beside a
+  sawtooth upper bound (Hauskrecht 2000) from the fast informed bound's corner values,
+  improved by backups at the same beliefs. The set grows by gap-driven trials from b_0
+  (``expansion="gap"``, the default: HSVI, Smith & Simmons 2004, "Heuristic search value
+  iteration for POMDPs", UAI, and 2005, "Point-based POMDP algorithms: improved analysis
+  and implementation", UAI; SARSOP, Kurniawati, Hsu & Lee 2008, "SARSOP: efficient
+  point-based POMDP planning by approximating optimally reachable belief spaces", RSS) or
+  by PBVI's expansion (``expansion="spread"``). The result's ``lower`` and ``upper``
   bracket V*(b_0), and ``lower`` is certified by the policy returned: a
   :class:`FiniteStateController` whose nodes are the vectors the last vectors' plans go
   through (each backup's successors recorded), plus a node repeating each action,
@@ -161,7 +166,8 @@ class POMDPSolution:
         a plan that starts with its action and goes on with the previous sweep's vectors.
       action: [K] int32 the first action of each vector's plan.
       mask: [K] bool, the slots in use.
-      points: [K] int32 the belief (a row of ``beliefs``) each vector was backed up at.
+      points: [K] int32 the row of ``beliefs`` each vector was backed up at (with
+        ``expansion="gap"`` the row may hold another belief since: a full set replaces rows).
       controller: the :class:`FiniteStateController` built from the vectors and the
         vectors their plans go through (a node per vector, following its plan: on o, the
         vector its backup chose; see :func:`pbvi`), with one more node per action that
@@ -177,7 +183,8 @@ class POMDPSolution:
       discount, tol: [] as given.
       converged: [] bool, ``upper - lower <= tol``.
       backups: [] int32 point-based backups of the lower bound (one per belief per sweep).
-      expansions: [] int32 times the belief set grew.
+      expansions: [] int32 sweeps whose expansion wrote a row of the set (a new belief, or
+        with ``expansion="gap"`` one replacing an old belief in a full set).
       iterations: [] int32 sweeps done.
     """
 
@@ -509,6 +516,47 @@ def _upper_backup(pomdp, chains, beliefs, values, mask, corners, belief) -> jax.
 
 
 # -- the belief set ----------------------------------------------------------------------
+def _insert(beliefs, mask, candidates, valid, threshold, seen=None, now=None):
+    """Adds each valid row of ``candidates [M, S]`` (``valid [M]``), in turn, to the belief
+    set ``beliefs [K, S]`` (``mask [K]``) when it is farther (L1) than ``threshold`` from
+    every belief already in the set, into the first empty slot. With ``seen [K]`` int32 (the
+    sweep each row was last on a trial's path) and ``now`` (this sweep), a candidate that
+    finds no empty slot replaces the row seen longest ago, unless that row was seen now (the
+    rows of this sweep's candidates, matched or added, are kept); row 0 (b_0) is never
+    replaced.
+
+    Returns:
+      (beliefs, mask, rows [M] int32, seen): the row that holds each candidate (its own, or
+      the nearest belief within ``threshold``), or K where it is held by none (not valid, or
+      no room); ``seen`` with those rows marked ``now`` (None without ``seen``).
+    """
+    capacity = beliefs.shape[0]
+
+    def add(index, carry):
+        beliefs, mask, rows, seen = carry
+        candidate = candidates[index]
+        distances = jnp.where(mask, jnp.abs(beliefs - candidate[None]).sum(-1), jnp.inf)
+        nearest = jnp.argmin(distances)
+        far = distances[nearest] > threshold
+        free = jnp.argmin(mask)  # the first empty slot
+        room = ~mask[free]
+        if seen is not None:
+            ages = seen.at[0].set(now)  # b_0 stays
+            oldest = jnp.argmin(ages)
+            free = jnp.where(room, free, oldest)
+            room = room | (ages[oldest] < now)
+        take = valid[index] & room & far
+        beliefs = beliefs.at[free].set(jnp.where(take, candidate, beliefs[free]))
+        row = jnp.where(take, free, jnp.where(valid[index] & ~far, nearest, capacity))
+        row = row.astype(jnp.int32)
+        if seen is not None:
+            seen = seen.at[row].set(now, mode="drop")
+        return beliefs, mask.at[free].set(mask[free] | take), rows.at[index].set(row), seen
+
+    rows = jnp.full((candidates.shape[0],), capacity, jnp.int32)
+    return jax.lax.fori_loop(0, candidates.shape[0], add, (beliefs, mask, rows, seen))
+
+
 def _expand(pomdp, chains, beliefs, mask, threshold):
     """PBVI's expansion (Pineau et al. 2003), deterministic: for each belief in the set, of
     its successors b_{a, o} (P(o | b, a) > 0) the one farthest (L1) from the set; each is
@@ -525,19 +573,119 @@ def _expand(pomdp, chains, beliefs, mask, threshold):
         return successors[jnp.argmax(nearest)]
 
     candidates = jax.vmap(farthest_successor)(beliefs)  # [N, S]
-    had = mask  # only the beliefs held before this expansion have candidates
+    # Only the beliefs held before this expansion have candidates.
+    beliefs, mask, *_ = _insert(beliefs, mask, candidates, mask, threshold)
+    return beliefs, mask
 
-    def add(index, carry):
-        beliefs, mask = carry
-        candidate = candidates[index]
-        distance = jnp.min(jnp.where(mask, jnp.abs(beliefs - candidate[None]).sum(-1), jnp.inf))
-        free = jnp.argmin(mask)  # the first empty slot
-        room = ~mask[free]
-        take = had[index] & room & (distance > threshold)
-        beliefs = beliefs.at[free].set(jnp.where(take, candidate, beliefs[free]))
-        return beliefs, mask.at[free].set(mask[free] | take)
 
-    return jax.lax.fori_loop(0, beliefs.shape[0], add, (beliefs, mask))
+# -- gap-driven exploration (HSVI, SARSOP) -----------------------------------------------
+# The point-based solvers' ways to grow the belief set, and the sweeps between two growths.
+EXPANSIONS = ("gap", "spread")
+SWEEPS_PER_EXPANSION = {"gap": 1, "spread": 5}
+# Trials per exploration (the first greedy, HSVI's), their most steps, and each trial's target
+# width at b_0 as a fraction of the gap there (SARSOP's epsilon).
+DESCENTS = 1
+MAX_DEPTH = 64
+TARGET_FRACTION = 0.5
+
+
+def _descent_step(pomdp, chains, policy, upper_set, belief, width, key, greedy):
+    """One step of an HSVI trial (Smith & Simmons 2004) at ``belief [S]``, whose target width
+    is ``width`` (the trial's target at b_0 times gamma^-t at depth t): IE-MAX's action (the
+    best upper-bound Q), then the observation of the largest weighted excess
+
+        P(o | b, a) (U(b_{a, o}) - L(b_{a, o})) - P(o | b, a) width / gamma
+
+    (``greedy``) or one drawn in proportion to its positive part; U is the sawtooth of
+    ``upper_set`` (beliefs, values, mask, corners), L the alpha vectors of ``policy``.
+
+    Returns:
+      (next belief [S], go on [] bool): False where b's own excess U(b) - L(b) - width is not
+      positive, or no observation's is.
+    """
+    mdp = pomdp.mdp
+    joints = _successor_joints(pomdp, chains, belief)  # [A, O, S']
+    num_actions, num_observations, num_states = joints.shape
+    # U and L are positively homogeneous: P(o | b, a) U(b_{a, o}) = U(P(., o | b, a)).
+    upper = jax.vmap(lambda weights: sawtooth(weights, *upper_set))
+    future = upper(joints.reshape(-1, num_states)).reshape(num_actions, num_observations)
+    live = jnp.where(mdp.terminal, 0.0, belief)
+    q_upper = jnp.matmul(live, mdp.reward, precision=HIGHEST) + mdp.discount * future.sum(1)
+    action = jnp.argmax(q_upper)
+    here = jnp.minimum(sawtooth(belief, *upper_set), q_upper[action]) - policy.values(belief)
+    chosen = joints[action]  # [O, S']
+    prob = chosen.sum(-1)  # [O]
+    scores = jnp.matmul(chosen, policy.alpha.T, precision=HIGHEST)  # [O, K]
+    lower = jnp.max(jnp.where(policy.mask[None], scores, -jnp.inf), axis=1)
+    excess = future[action] - lower - prob * (width / mdp.discount)
+    excess = jnp.where(prob > 0, excess, -jnp.inf)
+    drawn = jax.random.categorical(key, jnp.log(jnp.maximum(excess, 0.0)))
+    observed = jnp.where(greedy, jnp.argmax(excess), drawn)
+    go = (here > width) & (excess[observed] > 0)
+    mass = prob[observed]
+    return chosen[observed] / jnp.where(mass > 0, mass, 1.0), go
+
+
+def _descend(pomdp, chains, policy, upper_set, initial, target, key, descents, max_depth):
+    """``descents`` (D) HSVI trials from ``initial [S]`` (b_0) at once, each at most
+    ``max_depth`` steps (:func:`_descent_step`, with target width ``target`` at b_0): the
+    first greedy in the observation (HSVI's), the others drawing it.
+
+    Returns:
+      (path [max_depth, D, S] the belief each trial reached at depth t + 1, visited
+      [max_depth, D] bool).
+    """
+    num_states = initial.shape[0]
+    greedy = jnp.arange(descents) == 0
+    step = jax.vmap(
+        lambda belief, width, key, greedy: _descent_step(
+            pomdp, chains, policy, upper_set, belief, width, key, greedy
+        ),
+        in_axes=(0, None, 0, 0),
+    )
+
+    def keep_going(carry):
+        depth, _, alive, *_ = carry
+        return (depth < max_depth) & jnp.any(alive)
+
+    def body(carry):
+        depth, current, alive, width, path, visited = carry
+        keys = jax.random.split(jax.random.fold_in(key, depth), descents)
+        after, go = step(current, width, keys, greedy)
+        go = go & alive
+        path = path.at[depth].set(after)
+        visited = visited.at[depth].set(go)
+        current = jnp.where(go[:, None], after, current)
+        return depth + 1, current, go, width / pomdp.mdp.discount, path, visited
+
+    start = (
+        jnp.zeros((), jnp.int32),
+        jnp.broadcast_to(initial, (descents, num_states)),
+        jnp.ones((descents,), bool),
+        jnp.asarray(target, initial.dtype),
+        jnp.zeros((max_depth, descents, num_states), initial.dtype),
+        jnp.zeros((max_depth, descents), bool),
+    )
+    *_, path, visited = jax.lax.while_loop(keep_going, body, start)
+    return path, visited
+
+
+def _back_up_along(pomdp, chains, beliefs, values, mask, corners, rows):
+    """[K] ``values`` after backing up the sawtooth bound at the rows ``rows [H, D]`` of the
+    belief set (K: none), the deepest first (HSVI's update on a trial's way back), then at
+    row 0 (b_0); each backup is kept where it lowers the value, an upper bound on V* at the
+    row's belief while the values and ``corners`` are."""
+    capacity = beliefs.shape[0]
+    used = jnp.any(rows < capacity, axis=1)  # [H]
+    depth = jnp.max(jnp.where(used, jnp.arange(rows.shape[0]) + 1, 0))
+
+    def back_up(values, at):
+        backup = functools.partial(_upper_backup, pomdp, chains, beliefs, values, mask, corners)
+        new = jax.vmap(backup)(beliefs[jnp.minimum(at, capacity - 1)])
+        return values.at[at].min(new, mode="drop")
+
+    values = jax.lax.fori_loop(0, depth, lambda i, v: back_up(v, rows[depth - 1 - i]), values)
+    return back_up(values, jnp.zeros((1,), jnp.int32))
 
 
 # -- finite-state controllers ------------------------------------------------------------
@@ -911,6 +1059,7 @@ _SWEEPS = {"pbvi": _sweep_pbvi, "perseus": _sweep_perseus}
     jax.jit,
     static_argnames=(
         "method",
+        "expansion",
         "max_beliefs",
         "max_iterations",
         "sweeps_per_expansion",
@@ -918,14 +1067,18 @@ _SWEEPS = {"pbvi": _sweep_pbvi, "perseus": _sweep_perseus}
         "chunk",
         "bound_iterations",
         "plan_memory",
+        "descents",
+        "max_depth",
     ),
 )
 def _point_based(
     pomdp,
     key,
     tol,
+    target_fraction,
     *,
     method: str,
+    expansion: str,
     max_beliefs: int,
     max_iterations: int,
     sweeps_per_expansion: int,
@@ -933,6 +1086,8 @@ def _point_based(
     chunk: int,
     bound_iterations: int,
     plan_memory: int,
+    descents: int,
+    max_depth: int,
 ):
     mdp = pomdp.mdp
     num_states = mdp.num_states
@@ -959,16 +1114,41 @@ def _point_based(
         upper = sawtooth(initial, beliefs, upper_values, belief_mask, corners)
         return lower, upper
 
-    def grow(beliefs, belief_mask, upper_values, corners):
+    def spread(beliefs, belief_mask, upper_values, seen, corners, policy, key, now):
+        del policy, key, now
         grown, grown_mask = _expand(pomdp, chains, beliefs, belief_mask, 1e-6)
         added = grown_mask & ~belief_mask
         new_upper = jnp.matmul(grown, corners, precision=HIGHEST)
-        return grown, grown_mask, jnp.where(added, new_upper, upper_values), jnp.any(added)
+        upper_values = jnp.where(added, new_upper, upper_values)
+        return grown, grown_mask, upper_values, seen, jnp.any(added)
+
+    def descend(beliefs, belief_mask, upper_values, seen, corners, policy, key, now):
+        upper_set = (beliefs, upper_values, belief_mask, corners)
+        gap = sawtooth(initial, *upper_set) - policy.values(initial)
+        target = jnp.maximum(tol, target_fraction * gap)
+        path, visited = _descend(
+            pomdp, chains, policy, upper_set, initial, target, key, descents, max_depth
+        )
+        candidates, valid = path.reshape(-1, num_states), visited.reshape(-1)
+        grown, grown_mask, rows, seen = _insert(
+            beliefs, belief_mask, candidates, valid, 1e-6, seen, now
+        )
+        written = jnp.any(grown != beliefs, axis=-1)  # new rows and replaced ones
+        # A written row starts at the sawtooth of the set before: an upper bound on V* there.
+        start = jax.vmap(lambda b: sawtooth(b, *upper_set))(grown)
+        upper_values = jnp.where(written, start, upper_values)
+        upper_values = _back_up_along(
+            pomdp, chains, grown, upper_values, grown_mask, corners, rows.reshape(visited.shape)
+        )
+        return grown, grown_mask, upper_values, seen, jnp.any(written)
+
+    grow = descend if expansion == "gap" else spread
 
     def body(carry):
         policy, points, beliefs, belief_mask, upper_values, corners, key = carry[:7]
-        iteration, backups, expansions, pool, current = carry[9:]
+        iteration, backups, expansions, pool, current, seen = carry[9:]
         key, sweep_key = jax.random.split(key)
+        explore_key = jax.random.fold_in(sweep_key, 1)
         previous_mask = policy.mask
         policy, points, origin = sweep_lower(
             pomdp, chains, policy, points, beliefs, belief_mask, sweep_key, chunk
@@ -987,20 +1167,26 @@ def _point_based(
                 lambda: corners,
             )
         backups = backups + jnp.sum(belief_mask).astype(jnp.int32)
-        due = ((iteration + 1) % sweeps_per_expansion == 0) & ~jnp.all(belief_mask)
-        beliefs, belief_mask, upper_values, added = jax.lax.cond(
+        due = (iteration + 1) % sweeps_per_expansion == 0
+        if expansion == "spread":  # trials go on in a full set (they replace rows)
+            due = due & ~jnp.all(belief_mask)
+        beliefs, belief_mask, upper_values, seen, added = jax.lax.cond(
             due,
             grow,
-            lambda *args: (*args[:3], jnp.zeros((), bool)),
+            lambda *args: (*args[:4], jnp.zeros((), bool)),
             beliefs,
             belief_mask,
             upper_values,
+            seen,
             corners,
+            policy,
+            explore_key,
+            iteration + 1,
         )
         expansions = expansions + added.astype(jnp.int32)
         lower, upper = bounds_at_start(policy, beliefs, belief_mask, upper_values, corners)
         state = (policy, points, beliefs, belief_mask, upper_values, corners, key, lower, upper)
-        return (*state, iteration + 1, backups, expansions, pool, current)
+        return (*state, iteration + 1, backups, expansions, pool, current, seen)
 
     def certify(carry):
         policy, beliefs, pool, current = carry[0], carry[2], carry[12], carry[13]
@@ -1031,7 +1217,8 @@ def _point_based(
     zero = jnp.zeros((), jnp.int32)
     points = jnp.zeros((max_beliefs,), jnp.int32)
     carry = (policy, points, beliefs, belief_mask, upper_values, corners, key, lower, upper)
-    carry = (*carry, zero, zero, zero, pool, current)
+    seen = jnp.zeros((max_beliefs,), jnp.int32)  # the sweep each row was last on a trial path
+    carry = (*carry, zero, zero, zero, pool, current, seen)
     placeholder = jax.tree.map(jnp.zeros_like, jax.eval_shape(certify, carry))
     carry, controller, _ = jax.lax.while_loop(
         not_certified, sweeps_then_certify, (carry, placeholder, jnp.ones((), bool))
@@ -1067,7 +1254,11 @@ def _point_based_solver(method: str):
         tol: float = 1e-3,
         max_beliefs: int = 256,
         max_iterations: int = 1000,
-        sweeps_per_expansion: int = 5,
+        expansion: str = "gap",
+        sweeps_per_expansion: int | None = None,
+        descents: int = DESCENTS,
+        max_depth: int = MAX_DEPTH,
+        target_fraction: float = TARGET_FRACTION,
         corner_every: int = 1,
         chunk: int | None = None,
         key: jax.Array | None = None,
@@ -1075,12 +1266,20 @@ def _point_based_solver(method: str):
         plan_memory: int = PLAN_MEMORY,
     ) -> POMDPSolution:
         _check_pomdp(pomdp, tol)
+        if expansion not in EXPANSIONS:
+            raise ValueError(f"expansion is {expansion!r}, expected one of {EXPANSIONS}")
+        if sweeps_per_expansion is None:
+            sweeps_per_expansion = SWEEPS_PER_EXPANSION[expansion]
         arguments.check_positive_ints(
             max_beliefs=max_beliefs,
             max_iterations=max_iterations,
             sweeps_per_expansion=sweeps_per_expansion,
+            descents=descents,
+            max_depth=max_depth,
             plan_memory=plan_memory,
         )
+        if is_concrete(target_fraction) and not 0 < float(target_fraction) < 1:
+            raise ValueError(f"target_fraction is {target_fraction:g}, expected 0 < it < 1")
         if int(plan_memory) < 2:
             raise ValueError(
                 f"plan_memory is {plan_memory}, expected an integer >= 2 (the controller's "
@@ -1097,7 +1296,9 @@ def _point_based_solver(method: str):
             pomdp,
             key,
             tol,
+            target_fraction,
             method=method,
+            expansion=expansion,
             max_beliefs=int(max_beliefs),
             max_iterations=int(max_iterations),
             sweeps_per_expansion=int(sweeps_per_expansion),
@@ -1105,6 +1306,8 @@ def _point_based_solver(method: str):
             chunk=int(chunk),
             bound_iterations=int(bound_iterations),
             plan_memory=int(plan_memory),
+            descents=int(descents),
+            max_depth=int(max_depth),
         )
 
     return solve
@@ -1116,13 +1319,29 @@ _ARGS_DOC = """
       tol: stop when upper - lower <= tol at the initial belief (``converged``).
       max_beliefs: the capacity K of the belief set and of the alpha set.
       max_iterations: the most sweeps.
-      sweeps_per_expansion: the belief set grows (PBVI's expansion) after every this many
-        sweeps, until it is full.
+      expansion: how the belief set grows. ``"gap"`` (HSVI's and SARSOP's way): trials from
+        b_0, each step taking the action whose upper-bound Q is largest (IE-MAX) and the
+        observation whose weighted excess gap P(o | b, a) (U - L - width gamma^-(t+1)) at
+        the successor is largest (width: the trial's target at b_0); the visited beliefs
+        join the set, the upper bound is backed up at them deepest first (each backup kept
+        where it lowers the bound), and the next sweep backs up the vectors there. A full
+        set replaces the row longest off every trial's path (never b_0's). ``"spread"``:
+        PBVI's expansion, each belief's successor farthest (L1) from the set, until full.
+      sweeps_per_expansion: the set grows after every this many sweeps (default: 1 for
+        ``"gap"``, 5 for ``"spread"``).
+      descents: ``"gap"``'s trials per expansion, run at once (vmapped): the first greedy in
+        the observation (HSVI's), the others drawing it in proportion to its weighted excess.
+      max_depth: the most steps of a trial (a static size: the path is a ``[max_depth,
+        descents, S]`` array).
+      target_fraction: a trial's target width at b_0 is this fraction of the current gap
+        there (SARSOP's epsilon), at least ``tol``; a trial ends where U - L is at most the
+        target times gamma^-t at depth t (HSVI's rule), or no observation's excess is
+        positive. In (0, 1).
       corner_every: back up the upper bound at the S corners too, every this many sweeps
         (0: never; each costs S more upper backups).
       chunk: beliefs backed up in one vectorised batch (default: about 2^24 successor
         weights at once).
-      key: PRNG key (Perseus's order of backups).
+      key: PRNG key (Perseus's order of backups, the drawn observations of the trials).
       bound_iterations: the most sweeps of the initial blind and fast informed bounds, and
         of each evaluation of the controller.
       plan_memory: the controller's pool holds ``plan_memory * max_beliefs`` vectors (at
@@ -1138,8 +1357,24 @@ pbvi = _point_based_solver("pbvi")
 pbvi.__name__ = pbvi.__qualname__ = "pbvi"
 pbvi.__doc__ = (
     """Point-based value iteration (Pineau, Gordon & Thrun 2003): each sweep backs up every
-    belief of the set (:func:`point_backup`) and keeps one vector per belief; the set grows
-    by PBVI's expansion; a sawtooth upper bound is backed up at the same beliefs.
+    belief of the set (:func:`point_backup`) and keeps one vector per belief, and backs up
+    a sawtooth upper bound at the same beliefs; the set grows by HSVI's gap-driven trials
+    (``expansion="gap"``, the default; Smith & Simmons 2004, 2005; SARSOP, Kurniawati, Hsu &
+    Lee 2008) or by PBVI's expansion (``expansion="spread"``).
+
+    A trial descends from b_0 where the bounds are furthest apart: at belief b, depth t, it
+    takes a* = argmax_a R(b, a) + gamma sum_o U(P(., o | b, a)) and o* = argmax_o
+    P(o | b, a*) (U(b') - L(b') - eps gamma^-(t+1)) (b' the successor), and stops where
+    U(b) - L(b) <= eps gamma^-t; eps is ``target_fraction`` times the gap at b_0 (at least
+    ``tol``), U the sawtooth bound, L the vectors. Its beliefs join the set, and on the way
+    back the upper bound is backed up at each, the deepest first, then at b_0, so a trial
+    carries what it learnt to b_0 at once; the vectors are backed up there by the next
+    sweep. Every upper value is the minimum of backups of the sawtooth bound (an upper bound
+    on V* at its belief while the values it reads are) and of its start, the sawtooth of
+    the set, so ``upper`` stays an upper bound on V*(b_0). A full set replaces the row
+    longest off every trial's path (its upper point, and next sweep its vector, go; b_0's
+    row stays): with SARSOP's pruning in mind, the set follows the beliefs the current
+    bounds say matter.
 
     Each backup's vector values a plan: do its action, then on o go on with the vector of
     the previous sweep that the backup chose. The solver records that choice and keeps, in

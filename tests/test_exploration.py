@@ -100,5 +100,6 @@ def test_greedy_takes_the_documented_maximiser_for_every_tie_pattern(num_actions
         q = rng.integers(0, 3, num_actions).astype(np.float32)  # many ties
         best = np.flatnonzero(q >= q.max())
         want = [best[min(int(np.floor(u * best.size)), best.size - 1)] for u in grid]
-        got = jax.vmap(lambda u, q=jnp.asarray(q): exploration.greedy_action(q, u))(uniforms)
+        row = jnp.asarray(q)
+        got = jax.vmap(lambda u, row=row: exploration.greedy_action(row, u))(uniforms)
         np.testing.assert_array_equal(np.asarray(got), want)

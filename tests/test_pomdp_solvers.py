@@ -76,13 +76,32 @@ def test_point_based_bounds_bracket_the_exact_tiger_value_within_1e_3(solver, ti
     assert int(solution.backups) > 0 and int(solution.expansions) > 0
 
 
+def test_gap_driven_trials_close_tiger_s_gap_with_room_for_four_beliefs(tiger_exact):
+    # Trials visit more beliefs than the set holds, so a full set replaces the rows longest
+    # off the trials' paths (more rows written than there are rows); the bounds still meet
+    # at the exact value.
+    solution = pbvi(tiger(), tol=1e-4, max_beliefs=4, expansion="gap")
+    assert bool(solution.converged) and int(solution.expansions) > 4
+    slack = 1e-4  # float32 rounding of values near 20
+    assert float(solution.lower) <= tiger_exact.initial + tiger_exact.error_bound + slack
+    assert float(solution.upper) >= tiger_exact.initial - slack
+    assert float(solution.gap) <= 1e-3
+    # A replaced row holds a belief, as a new one does.
+    assert bool(jnp.all(solution.belief_mask))
+    np.testing.assert_allclose(np.asarray(solution.beliefs).sum(1), 1.0, atol=1e-5)
+
+
 @settings(max_examples=3, deadline=None)
 @given(seed=st.integers(0, 2**16))
 def test_point_based_bounds_bracket_the_exact_value_of_random_pomdps(seed):
     pomdp = random_pomdp(seed)
     exact = exact_value_iteration(pomdp, tol=1e-5)
-    for solver in SOLVERS:
-        solution = solver(pomdp, tol=1e-3, max_beliefs=32, max_iterations=300)
+    runs = [(solver, "gap", 32) for solver in SOLVERS] + [(pbvi, "spread", 32)]
+    # Room for 4 beliefs: the trials replace rows, and every bound stays a bound.
+    for solver, expansion, capacity in [*runs, (pbvi, "gap", 4)]:
+        solution = solver(
+            pomdp, tol=1e-3, max_beliefs=capacity, max_iterations=300, expansion=expansion
+        )
         assert float(solution.lower) <= exact.initial + exact.error_bound + 1e-4
         assert float(solution.upper) >= exact.initial - 1e-4
     assert float(qmdp(pomdp).initial) >= exact.initial - 1e-4
@@ -160,7 +179,7 @@ def controller_values_by_linear_solve(pomdp: POMDP, controller) -> np.ndarray:
 # greedy policy on the last sweep's vectors earns far less than max_k b_0 . alpha[k], the
 # value the solvers reported as ``lower`` before it was the controller's: found by
 # simulating seeds 0 .. 59 (seed 32: 8.07 reported, about 1.0 simulated; seed 36: 9.00
-# reported, 3.11 simulated, the value of repeating action 2).
+# reported, 3.11 simulated, the value of repeating action 2), with PBVI's expansion.
 GREEDY_FALLS_SHORT = [32, 36]
 
 
@@ -168,7 +187,7 @@ GREEDY_FALLS_SHORT = [32, 36]
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_lower_is_earned_by_the_returned_policy_where_greedy_on_the_vectors_is_not(solver, seed):
     pomdp = random_pomdp(seed, 3, 3, 2, discount=0.9)
-    solution = solver(pomdp, tol=1e-3, max_beliefs=8, max_iterations=6)
+    solution = solver(pomdp, tol=1e-3, max_beliefs=8, max_iterations=6, expansion="spread")
     vectors_value = float(solution.vectors.values(pomdp.initial_belief))
     greedy = evaluate_policy(pomdp, solution.vectors, jax.random.PRNGKey(0), num_episodes=4000)
     # The regression case is real: greedy on the vectors falls short of their value.
@@ -183,8 +202,9 @@ def test_lower_is_earned_by_the_returned_policy_where_greedy_on_the_vectors_is_n
 @given(seed=st.integers(0, 2**16))
 def test_lower_is_the_exact_value_of_the_controller_at_b0(seed):
     pomdp = random_pomdp(seed, 3, 3, 2, discount=0.9)
-    for solver in SOLVERS:
-        solution = solver(pomdp, tol=1e-3, max_beliefs=8, max_iterations=6)
+    # Both expansions (Perseus's run shares its program with the regression test above).
+    for solver, expansion in [(pbvi, "gap"), (perseus, "spread")]:
+        solution = solver(pomdp, tol=1e-3, max_beliefs=8, max_iterations=6, expansion=expansion)
         controller = solution.policy
         assert bool(jnp.all(controller.mask[controller.successor]))  # successors are in use
         exact = controller_values_by_linear_solve(pomdp, controller)
@@ -248,17 +268,20 @@ class FiniteStateControllerLike:
     mask: np.ndarray
 
 
-# RockSample(3, 2) with the rocks drawn from seed 0, 32 beliefs, an expansion every sweep:
-# after 20 (PBVI) or 30 (Perseus) sweeps the old construction certified 9.03 (the value of
-# walking to the exit) against the vectors' 14.74 (PBVI) and 14.36 (Perseus), found by
-# comparing it at 10, 15, 20 and 30 sweeps.
+# RockSample(3, 2) with the rocks drawn from seed 0, 32 beliefs, PBVI's expansion every
+# sweep: after 20 (PBVI) or 30 (Perseus) sweeps the old construction certified 9.03 (the
+# value of walking to the exit) against the vectors' 14.74 (PBVI) and 14.36 (Perseus), found
+# by comparing it at 10, 15, 20 and 30 sweeps.
+SMALL_ROCK_SAMPLE = {"tol": 1e-3, "max_beliefs": 32, "sweeps_per_expansion": 1}
+
+
 @pytest.mark.parametrize(("solver", "sweeps"), [(pbvi, 20), (perseus, 30)])
 def test_the_controller_realises_the_vectors_value_where_the_old_construction_did_not(
     solver, sweeps
 ):
     pomdp = rock_sample(3, 2, layout="random", seed=0)
-    tol = 1e-3
-    solution = solver(pomdp, tol=tol, max_beliefs=32, sweeps_per_expansion=1, max_iterations=sweeps)
+    tol = SMALL_ROCK_SAMPLE["tol"]
+    solution = solver(pomdp, **SMALL_ROCK_SAMPLE, max_iterations=sweeps, expansion="spread")
     vectors_value = float(solution.vectors.values(pomdp.initial_belief))
     blind = np.asarray(blind_policy_bound(pomdp, tol=tol).alpha, np.float64)
     old = old_construction_value(pomdp, solution, blind)
@@ -278,12 +301,27 @@ def test_the_controller_realises_the_vectors_value_where_the_old_construction_di
     assert float(evaluation.mean) >= float(solution.lower) - margin
 
 
+def test_gap_driven_trials_tighten_the_upper_bound_where_pbvi_s_expansion_left_it_loose():
+    # The setting above, 20 sweeps: PBVI's expansion spreads the 32 beliefs for the lower
+    # bound and the upper bound stays near the fast informed bound's 15.70 (gap 0.96); the
+    # trials put them where the bounds are apart (gap 0.55, upper 15.29, same lower).
+    pomdp = rock_sample(3, 2, layout="random", seed=0)
+    spread, gap = (
+        pbvi(pomdp, **SMALL_ROCK_SAMPLE, max_iterations=20, expansion=expansion)
+        for expansion in ("spread", "gap")
+    )
+    assert float(gap.gap) < 0.75 * float(spread.gap)
+    assert float(gap.upper) < float(spread.upper) - 0.2
+    # Both are bounds on the same V*(b_0).
+    assert max(float(spread.lower), float(gap.lower)) <= min(float(spread.upper), float(gap.upper))
+
+
 def test_every_belief_of_the_set_is_a_distribution():
     # Seed 36 once grew a zero row: the expansion took a candidate for a slot filled during
     # the same expansion, the successor of an empty (all-zero) belief.
     pomdp = random_pomdp(36, 3, 3, 2, discount=0.9)
     for solver in SOLVERS:
-        solution = solver(pomdp, tol=1e-3, max_beliefs=8, max_iterations=30)
+        solution = solver(pomdp, tol=1e-3, max_beliefs=8, max_iterations=30, expansion="spread")
         used = np.asarray(solution.belief_mask)
         assert used.sum() > 1
         np.testing.assert_allclose(np.asarray(solution.beliefs)[used].sum(1), 1.0, atol=1e-5)
@@ -350,3 +388,11 @@ def test_bad_inputs_name_the_argument_and_the_rule(make, message):
         pbvi(tiger(), sweeps_per_expansion=2.5)  # not truncated to 2
     with pytest.raises(ValueError, match="plan_memory is 1, expected an integer >= 2"):
         perseus(tiger(), plan_memory=1)
+    with pytest.raises(
+        ValueError, match=r"expansion is 'hsvi', expected one of \('gap', 'spread'\)"
+    ):
+        pbvi(tiger(), expansion="hsvi")
+    with pytest.raises(ValueError, match="target_fraction is 1, expected 0 < it < 1"):
+        perseus(tiger(), target_fraction=1.0)
+    with pytest.raises(ValueError, match="descents is 0, expected a positive"):
+        pbvi(tiger(), descents=0)

@@ -30,12 +30,12 @@ launches):
 - ``td.q_learning (metrics=none), drawn N ahead``: the same with the keys and noise of N steps
   drawn in one vmapped call before those steps' scan (N = 1: every step draws its own).
 
-``--profile METHOD ...`` also records, for those rows, the device time of each kernel of
-the loop (``jax.profiler``; GPU only) per step, and ``--hlo FILE`` writes their compiled
-programs' text.
+``--profile WORD ...`` also records, for the rows whose method contains a word, the device
+time of each kernel of the loop per step (``jax.profiler``; GPU only), and ``--hlo FILE``
+writes their compiled programs' text.
 
 Usage: python bench/bench_learning_ablation.py [--quick] [--agents N] [--steps T]
-  [--unrolls U ...] [--cases WORD ...] [--profile METHOD ...] [--hlo FILE]
+  [--unrolls U ...] [--cases WORD ...] [--profile WORD ...] [--hlo FILE]
 """
 
 from __future__ import annotations
@@ -269,7 +269,9 @@ def main() -> None:
     parser.add_argument(
         "--cases", nargs="*", default=None, help="only the methods containing one of these"
     )
-    parser.add_argument("--profile", nargs="*", default=[], help="methods to profile (GPU)")
+    parser.add_argument(
+        "--profile", nargs="*", default=[], help="profile the methods containing one of these (GPU)"
+    )
     parser.add_argument("--hlo", default=None, help="write the profiled programs' HLO here")
     args = parser.parse_args()
     num_agents = 256 if args.quick else args.agents
@@ -345,7 +347,7 @@ def main() -> None:
                     **timing,
                 }
             )
-            if method in args.profile and GPU:
+            if GPU and any(word in method for word in args.profile):
                 try:
                     rows[-1]["kernels"] = kernel_profile(compiled, keys, num_steps)
                 except Exception as error:  # a trace the machine cannot take: say so, go on

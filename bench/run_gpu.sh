@@ -15,8 +15,9 @@ nvidia-smi --query-gpu=name,memory.total,clocks.max.memory --format=csv | tee -a
 for script in "$@"; do
   echo "== $script (limit ${limit}s) =="
   start=$(date +%s)
-  # shellcheck disable=SC2086 # "script [args]" splits into the script and its arguments
-  timeout "$limit" python3 bench/$script > /tmp/bench-one.log 2>&1
+  # "script [args]" splits into the script and its arguments as a shell line does, so a
+  # quoted argument ('policy chain') stays one word.
+  eval "timeout $limit python3 bench/$script" > /tmp/bench-one.log 2>&1
   status=$?
   { echo "== $script: exit $status after $(( $(date +%s) - start ))s"; cat /tmp/bench-one.log; } >> "$OUT/bench.log"
   echo "exit $status after $(( $(date +%s) - start ))s"

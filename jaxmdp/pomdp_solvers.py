@@ -52,6 +52,9 @@ from jaxmdp.pomdp import POMDP, belief_update
 from jaxmdp.pytree import pytree_dataclass
 
 HIGHEST = jax.lax.Precision.HIGHEST
+#: The most entries of an intermediate array a batch of point-based backups makes at once
+#: (the solvers' ``chunk`` default and the sawtooth's batches follow it).
+BATCH_ENTRIES = 2**24
 
 
 # -- results -----------------------------------------------------------------------------
@@ -1135,7 +1138,7 @@ def _point_based(
         )
         written = jnp.any(grown != beliefs, axis=-1)  # new rows and replaced ones
         # A written row starts at the sawtooth of the set before: an upper bound on V* there.
-        start = jax.vmap(lambda b: sawtooth(b, *upper_set))(grown)
+        start = jax.lax.map(lambda b: sawtooth(b, *upper_set), grown, batch_size=sawtooth_chunk)
         upper_values = jnp.where(written, start, upper_values)
         upper_values = _back_up_along(
             pomdp, chains, grown, upper_values, grown_mask, corners, rows.reshape(visited.shape)
@@ -1143,6 +1146,12 @@ def _point_based(
         return grown, grown_mask, upper_values, seen, jnp.any(written)
 
     grow = descend if expansion == "gap" else spread
+    # The sawtooth's intermediates are K times larger than a lower backup's: [A O, K, S] per
+    # upper backup, [K, S] per sawtooth value. Batches of them stay near BATCH_ENTRIES.
+    successors = pomdp.num_actions * pomdp.num_observations
+    capacity_entries = max_beliefs * num_states
+    upper_chunk = max(1, min(chunk, BATCH_ENTRIES // (successors * capacity_entries)))
+    sawtooth_chunk = max(1, min(max_beliefs, BATCH_ENTRIES // capacity_entries))
 
     def body(carry):
         policy, points, beliefs, belief_mask, upper_values, corners, key = carry[:7]
@@ -1157,13 +1166,15 @@ def _point_based(
         backup_upper = functools.partial(
             _upper_backup, pomdp, chains, beliefs, upper_values, belief_mask, corners
         )
-        upper_new = jax.lax.map(backup_upper, beliefs, batch_size=chunk)
+        upper_new = jax.lax.map(backup_upper, beliefs, batch_size=upper_chunk)
         upper_values = jnp.where(belief_mask, jnp.minimum(upper_values, upper_new), upper_values)
         if corner_every:
             due = (iteration + 1) % corner_every == 0
             corners = jax.lax.cond(
                 due,
-                lambda: jnp.minimum(corners, jax.lax.map(backup_upper, identity, batch_size=chunk)),
+                lambda: jnp.minimum(
+                    corners, jax.lax.map(backup_upper, identity, batch_size=upper_chunk)
+                ),
                 lambda: corners,
             )
         backups = backups + jnp.sum(belief_mask).astype(jnp.int32)
@@ -1288,9 +1299,9 @@ def _point_based_solver(method: str):
         if int(corner_every) < 0:
             raise ValueError(f"corner_every is {corner_every}, expected an integer >= 0")
         if chunk is None:
-            # Beliefs backed up at once: about 2^24 entries of [A, O, S'] successor weights.
+            # Beliefs backed up at once: about BATCH_ENTRIES [A, O, S'] successor weights.
             per_belief = pomdp.num_actions * pomdp.num_observations * pomdp.num_states
-            chunk = max(1, min(int(max_beliefs), 2**24 // max(per_belief, 1)))
+            chunk = max(1, min(int(max_beliefs), BATCH_ENTRIES // max(per_belief, 1)))
         key = jax.random.PRNGKey(0) if key is None else key
         return _point_based(
             pomdp,
@@ -1339,8 +1350,9 @@ _ARGS_DOC = """
         positive. In (0, 1).
       corner_every: back up the upper bound at the S corners too, every this many sweeps
         (0: never; each costs S more upper backups).
-      chunk: beliefs backed up in one vectorised batch (default: about 2^24 successor
-        weights at once).
+      chunk: beliefs backed up in one vectorised batch (default: about ``BATCH_ENTRIES``
+        successor weights at once); the sawtooth's backups, whose intermediates are K times
+        larger ([A O, K, S] a belief), take at most ``BATCH_ENTRIES / (A O K S)`` at once.
       key: PRNG key (Perseus's order of backups, the drawn observations of the trials).
       bound_iterations: the most sweeps of the initial blind and fast informed bounds, and
         of each evaluation of the controller.

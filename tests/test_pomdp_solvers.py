@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from reference_mdps import tiger
 
+from jaxmdp import pomdp_solvers
 from jaxmdp.mdp import MDP
 from jaxmdp.pomdp import POMDP, rock_sample, stack
 from jaxmdp.pomdp_solvers import (
@@ -396,3 +397,26 @@ def test_bad_inputs_name_the_argument_and_the_rule(make, message):
         perseus(tiger(), target_fraction=1.0)
     with pytest.raises(ValueError, match="descents is 0, expected a positive"):
         pbvi(tiger(), descents=0)
+
+
+def test_the_sawtooth_backups_are_batched_to_the_entry_budget(monkeypatch):
+    """The upper backups' [A O, K, S] intermediates follow BATCH_ENTRIES, not the lower
+    backups' chunk: with a small budget the compiled solve holds less scratch and returns
+    the same bounds (to float rounding: a batch sums in its own order)."""
+    pomdp = random_pomdp(3, num_states=6, num_actions=3, num_observations=3, discount=0.9)
+
+    def solve(pomdp):
+        return pbvi(pomdp, max_beliefs=64, max_iterations=8, tol=1e-9)
+
+    def scratch_and_solution():
+        jax.clear_caches()
+        compiled = jax.jit(solve).lower(pomdp).compile()
+        return compiled.memory_analysis().temp_size_in_bytes, compiled(pomdp)
+
+    default_bytes, default = scratch_and_solution()
+    monkeypatch.setattr(pomdp_solvers, "BATCH_ENTRIES", 2**12)  # one belief per batch
+    small_bytes, small = scratch_and_solution()
+    assert small_bytes < default_bytes
+    for field in ("lower", "upper"):
+        np.testing.assert_allclose(getattr(small, field), getattr(default, field), rtol=1e-5)
+    assert float(default.upper) - float(default.lower) > 1e-3  # the bounds are not trivial

@@ -53,6 +53,7 @@ nav:
   - Bayesian RL: bayes.md
   - Sweeps: sweeps.md
   - POMDPs: pomdp.md
+  - Task models: tasks.md
   - Several hosts: distributed.md
   - Files and other libraries: formats.md
   - Benchmarks: benchmarks.md

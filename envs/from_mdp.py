@@ -159,4 +159,14 @@ class FromMDP(Env):
         return params.mdp
 
 
-__all__ = ["NO_TIME_LIMIT", "FromMDP", "FromMDPParams", "TabularState", "valid_action"]
+__all__ = [
+    "NO_TIME_LIMIT",
+    "FromMDP",
+    "FromMDPParams",
+    "TabularState",
+    "tabular_outcome",
+    "tabular_start",
+    "time_limit",
+    "unless_invalid",
+    "valid_action",
+]

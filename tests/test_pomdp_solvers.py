@@ -402,20 +402,18 @@ def test_bad_inputs_name_the_argument_and_the_rule(make, message):
 def test_the_sawtooth_backups_are_batched_to_the_entry_budget(monkeypatch):
     """The upper backups' [A O, K, S] intermediates follow BATCH_ENTRIES, not the lower
     backups' chunk: with a small budget the compiled solve holds less scratch and returns
-    the same bounds (to float rounding: a batch sums in its own order)."""
+    the same bounds (to float rounding: a batch sums in its own order). The two solves take
+    chunks 64 and 63, so the second is traced anew (under the patched budget)."""
     pomdp = random_pomdp(3, num_states=6, num_actions=3, num_observations=3, discount=0.9)
 
-    def solve(pomdp):
-        return pbvi(pomdp, max_beliefs=64, max_iterations=8, tol=1e-9)
-
-    def scratch_and_solution():
-        jax.clear_caches()
-        compiled = jax.jit(solve).lower(pomdp).compile()
+    def scratch_and_solution(chunk):
+        solve = jax.jit(lambda p: pbvi(p, max_beliefs=64, max_iterations=8, tol=1e-9, chunk=chunk))
+        compiled = solve.lower(pomdp).compile()
         return compiled.memory_analysis().temp_size_in_bytes, compiled(pomdp)
 
-    default_bytes, default = scratch_and_solution()
+    default_bytes, default = scratch_and_solution(64)
     monkeypatch.setattr(pomdp_solvers, "BATCH_ENTRIES", 2**12)  # one belief per batch
-    small_bytes, small = scratch_and_solution()
+    small_bytes, small = scratch_and_solution(63)
     assert small_bytes < default_bytes
     for field in ("lower", "upper"):
         np.testing.assert_allclose(getattr(small, field), getattr(default, field), rtol=1e-5)

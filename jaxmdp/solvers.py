@@ -792,18 +792,23 @@ def value_iteration(
     check_every = _check_sweeps_per_check(check_every)
     if unroll is None:
         unroll = UNROLL.get(jax.default_backend(), 1)
-    solution = _value_iteration(
+    kernel_platforms, episodic = _kernel_platforms(mdp, traced=traced), _episodic_flag(mdp)
+    solution = _where_lowered(
+        lambda where: _value_iteration(
+            mdp,
+            target_tol,
+            max_iterations,
+            initial_values,
+            num_iterations,
+            unroll,
+            progress_every,
+            check_every,
+            kernel_platforms,
+            episodic,
+            certified_tol,
+            where,
+        ),
         mdp,
-        target_tol,
-        max_iterations,
-        initial_values,
-        num_iterations,
-        unroll,
-        progress_every,
-        check_every,
-        _kernel_platforms(mdp, traced=traced),
-        _episodic_flag(mdp),
-        certified_tol,
         platform,
     )
     if num_iterations is not None:  # fixed sweeps: differentiable by unrolling the loop
@@ -826,12 +831,15 @@ SMALL_KERNEL_PLATFORMS = ("cuda",)
 _GPU_PLATFORMS = ("cuda", "rocm")
 
 
-def _where_lowered(solve: Callable[[str], Solution], mdp: MDP) -> Solution:
-    """``solve(platform)`` for the platform the program is lowered for: a traced solve (its
-    arrays are tracers, so where they live is unknown) whose layout prepares a GPU form of its
-    backups (:func:`jaxmdp.bellman.solver_backups`) traces both forms, and
+def _where_lowered(solve: Callable[[str], Solution], mdp: MDP, platform: str | None) -> Solution:
+    """``solve(platform)`` where the loop runs: the given ``platform`` (an eager solve: where
+    its arrays are), or (None: a traced solve, its arrays tracers, so where they live is
+    unknown) the platform the program is lowered for: a layout that prepares a GPU form of
+    its backups (:func:`jaxmdp.bellman.solver_backups`) traces both forms, and
     ``jax.lax.platform_dependent`` keeps the GPU one in GPU programs, the other elsewhere (a
     jitted solve of CPU arrays on a GPU machine runs the CPU form); other layouts trace once."""
+    if platform is not None:
+        return solve(platform)
     prepared_bytes = getattr(mdp.transition, "optimality_operator_bytes", None)
     if prepared_bytes is None or prepared_bytes("gpu") == 0:
         return solve(jax.default_backend())  # the same backups everywhere
@@ -886,24 +894,6 @@ def _value_iteration(
     certified_tol=None,
     platform=None,
 ):
-    if platform is None:
-        return _where_lowered(
-            lambda where: _value_iteration(
-                mdp,
-                tol,
-                max_iterations,
-                initial_values,
-                num_iterations,
-                unroll,
-                progress_every,
-                check_every,
-                kernel_platforms,
-                episodic,
-                certified_tol,
-                where,
-            ),
-            mdp,
-        )
     certified_tol = tol if certified_tol is None else certified_tol
     backups = bellman.solver_backups(mdp, platform)  # prepared once, for every sweep
     backup = backups.optimality_backup
@@ -1522,14 +1512,19 @@ def modified_policy_iteration(
     check_working_memory(
         mdp, "modified_policy_iteration", operator_platform=platform or jax.default_backend()
     )
-    solution = _modified_policy_iteration(
+    episodic = _episodic_flag(mdp)
+    solution = _where_lowered(
+        lambda where: _modified_policy_iteration(
+            mdp,
+            target_tol,
+            max_iterations,
+            evaluation_sweeps,
+            progress_every,
+            episodic,
+            certified_tol,
+            where,
+        ),
         mdp,
-        target_tol,
-        max_iterations,
-        evaluation_sweeps,
-        progress_every,
-        _episodic_flag(mdp),
-        certified_tol,
         platform,
     )
     _warn_if_uncertified(
@@ -1549,20 +1544,6 @@ def _modified_policy_iteration(
     certified_tol=None,
     platform=None,
 ) -> Solution:
-    if platform is None:
-        return _where_lowered(
-            lambda where: _modified_policy_iteration(
-                mdp,
-                tol,
-                max_iterations,
-                evaluation_sweeps,
-                progress_every,
-                episodic,
-                certified_tol,
-                where,
-            ),
-            mdp,
-        )
     certified_tol = tol if certified_tol is None else certified_tol
     rounding = _Rounding.of(mdp)
     span_limit = 2.0 * _stopping_threshold(mdp.discount, tol)

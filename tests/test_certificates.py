@@ -612,3 +612,30 @@ def test_the_default_call_warns_once_where_float32_cannot_certify():
     assert len(record) == 1 and "jax_enable_x64" in str(record[0].message)
     error = np.max(np.abs(np.asarray(solution.values, np.float64) - reference_values(mdp)))
     assert not bool(solution.converged) and error <= float(solution.error_bound)
+
+
+@pytest.mark.parametrize("name", ["value_iteration", "modified_policy_iteration"])
+def test_campaign_certificates_hold_through_the_successor_major_backups(monkeypatch, name):
+    """The GPU's sparse backups (the [K, A, S] copy, [K, S] policy chains; forced here onto
+    the suite's backend) keep every float32 certificate: the same campaign as above."""
+    from jaxmdp import array_layouts
+
+    made = []
+    prepare = array_layouts.SparseTransition.solver_backups
+
+    def spy(self, *args):
+        made.append(prepare(self, *args))
+        return made[-1]
+
+    monkeypatch.setattr(array_layouts.SparseTransition, "solver_backups", spy)
+    monkeypatch.setattr(array_layouts, "SUCCESSOR_MAJOR_BACKENDS", {jax.default_backend()})
+    _batched_solver.cache_clear()
+    jax.clear_caches()  # programs traced with the generic backups
+    draws_ = collect_draws(CI_DRAWS, seed=hash((name, "successor-major")) % 1000)
+    counts = run_campaign(name, "sparse", np.float32, draws_)
+    _batched_solver.cache_clear()  # the next tests trace the generic backups again
+    jax.clear_caches()
+    assert any(isinstance(b, array_layouts.SuccessorMajorBackups) for b in made)
+    assert counts.runs > 0 and counts.converged > 0
+    assert counts.bound_violations == 0, counts.worst
+    assert counts.violations == 0, counts.worst

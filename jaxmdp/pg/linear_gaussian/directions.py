@@ -397,18 +397,21 @@ def step_units(
     curvature -H2. A step of ``c * unit`` then means the same on every problem.
     """
     horizon = validated_horizon(system, reward, params, horizon, gain_mask, "rts", {"newton"})
+    mask = None if gain_mask is None else jnp.asarray(gain_mask, params.gain.dtype)
+    free = np.asarray(free_coordinates(params, learn_std, mask)) > 0
+    curvature, occupancy_mass, weighted_mass = _step_unit_terms_jit(system, reward, params, horizon)
+    largest = np.linalg.eigvalsh(np.asarray(curvature)[np.ix_(free, free)])[-1]
+    return {"steepest": float(1.0 / largest), "natural": float(occupancy_mass / weighted_mass)}
+
+
+@functools.partial(jax.jit, static_argnames="horizon")
+def _step_unit_terms_jit(system, reward, params, horizon):
+    """(-H2 [P, P] over every coordinate, Z_occ, Z_Q) at w, one program (step_units)."""
     analysis = analyse(system, reward, params, horizon, "rts")
     flat, unravel = ravel_pytree(params)
-    mask = None if gain_mask is None else jnp.asarray(gain_mask, flat.dtype)
-    free = np.asarray(free_coordinates(params, learn_std, mask)) > 0
-    curvature = -jax.hessian(lambda theta: expected_log_policy(unravel(theta), analysis.weighted))(
-        flat
-    )
-    largest = np.linalg.eigvalsh(np.asarray(curvature)[np.ix_(free, free)])[-1]
-    return {
-        "steepest": float(1.0 / largest),
-        "natural": float(analysis.occupancy.mass / analysis.weighted.mass),
-    }
+    weighted = analysis.weighted
+    curvature = jax.hessian(lambda theta: expected_log_policy(unravel(theta), weighted))(flat)
+    return -curvature, analysis.occupancy.mass, weighted.mass
 
 
 def direction(

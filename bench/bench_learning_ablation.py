@@ -58,7 +58,7 @@ from bench_learning import (  # noqa: E402
     library_learner,
     plain_learner,
 )
-from common import markdown_table, time_compiled, write_result  # noqa: E402
+from common import kernel_profile, markdown_table, time_compiled, write_result  # noqa: E402
 
 from jaxmdp import envs  # noqa: E402
 from jaxmdp.td import draws, driver  # noqa: E402
@@ -201,43 +201,6 @@ def kernels_per_step(text: str, unroll: int) -> int | None:
     return max(counts) // unroll if counts else None
 
 
-def kernel_profile(compiled, keys, num_steps: int, top: int = 25) -> list[dict]:
-    """The device kernels of one run of ``compiled(keys)`` (a GPU trace, ``jax.profiler``):
-    per kernel name, its launches and device microseconds per env step, longest first;
-    [] where the trace has no GPU plane."""
-    import glob
-    import tempfile
-
-    from jax.profiler import ProfileData
-
-    jax.block_until_ready(compiled(keys))
-    folder = tempfile.mkdtemp()
-    with jax.profiler.trace(folder):
-        jax.block_until_ready(compiled(keys))
-    totals: dict[str, list[float]] = {}
-    for path in glob.glob(f"{folder}/**/*.xplane.pb", recursive=True):
-        for plane in ProfileData.from_file(path).planes:
-            if not plane.name.startswith("/device:GPU"):
-                continue
-            for line in plane.lines:
-                if not line.name.startswith("Stream"):
-                    continue
-                for event in line.events:
-                    total = totals.setdefault(event.name, [0, 0.0])
-                    total[0] += 1
-                    total[1] += event.duration_ns
-    kernels = [
-        {
-            "kernel": name,
-            "launches_per_step": count / num_steps,
-            "device_us_per_step": ns / 1e3 / num_steps,
-        }
-        for name, (count, ns) in totals.items()
-    ]
-    kernels.sort(key=lambda k: -k["device_us_per_step"])
-    return kernels[:top]
-
-
 def write_rows(rows: list[dict], quick: bool) -> None:
     """Writes the JSON and prints the table (after each unroll, so a run cut short keeps
     what it measured)."""
@@ -349,7 +312,7 @@ def main() -> None:
             )
             if GPU and any(word in method for word in args.profile):
                 try:
-                    rows[-1]["kernels"] = kernel_profile(compiled, keys, num_steps)
+                    rows[-1]["kernels"] = kernel_profile(compiled, keys, per=num_steps)
                 except Exception as error:  # a trace the machine cannot take: say so, go on
                     rows[-1]["kernels"] = f"no profile: {type(error).__name__}: {error}"
                 if args.hlo:

@@ -30,11 +30,13 @@ reported apart):
   for "gpu" likewise;
 - ``value_iteration`` and ``modified_policy_iteration`` to tol 1e-3, whole solves through the
   library under jit (so on a GPU through its successor-major backups), with their sweep
-  counts.
+  counts; ``--profile`` adds each whole solve's device kernels (``jax.profiler``, GPU only:
+  per kernel, its launches and device microseconds in one solve), to split what a solve
+  spends outside its sweeps.
 
 Every candidate's new values are checked against the library's (max abs difference in the
 row). Usage: python bench/bench_sparse_sweep.py [--sizes 1000000 10000000] [--repeats 20]
-[--variants WORD ...] (only the rows whose name holds a word, the whole solves included:
+[--variants WORD ...] [--profile] (only the rows whose name holds a word, the whole solves included:
 ``modified_policy_iteration``, ``whole solve``; the library's sweep always)
 """
 
@@ -50,7 +52,13 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import device_name, markdown_table, time_compiled, write_result  # noqa: E402
+from common import (  # noqa: E402
+    device_name,
+    kernel_profile,
+    markdown_table,
+    time_compiled,
+    write_result,
+)
 
 import jaxmdp  # noqa: E402
 from jaxmdp import bellman  # noqa: E402
@@ -110,7 +118,9 @@ def sorted_successors(next_state, prob):
     )
 
 
-def measure(num_states: int, repeats: int, selected: list[str] | None) -> list[dict]:
+def measure(
+    num_states: int, repeats: int, selected: list[str] | None, profile: bool = False
+) -> list[dict]:
     next_state, prob, reward = family(num_states, jax.random.key(0))
     values = jax.random.normal(jax.random.key(1), (num_states,), jnp.float32)
     mdp = jaxmdp.MDP.from_sparse(next_state, prob, reward, DISCOUNT)
@@ -245,15 +255,17 @@ def measure(num_states: int, repeats: int, selected: list[str] | None) -> list[d
             }
         )
         print(rows[-1], flush=True)
-    rows += solves(mdp, repeats=max(3, repeats // 5), selected=selected)
+    rows += solves(mdp, repeats=max(3, repeats // 5), selected=selected, profile=profile)
     return rows
 
 
-def solves(mdp: jaxmdp.MDP, repeats: int, selected: list[str] | None = None) -> list[dict]:
+def solves(
+    mdp: jaxmdp.MDP, repeats: int, selected: list[str] | None = None, profile: bool = False
+) -> list[dict]:
     """The library's solvers on the same MDP: whole solves to tol 1e-3 under jit (the layout's
     preparation, on a GPU the successor-major copy; the sweeps, the stopping statistics and
     the greedy policy) with their sweep counts. ``selected``: only the solves whose name holds
-    one of these words (None: all)."""
+    one of these words (None: all); ``profile``: each solve's device kernels (GPU only)."""
     rows = []
     for name, solve in {
         "value_iteration(tol=1e-3), whole solve": jaxmdp.value_iteration,
@@ -262,7 +274,8 @@ def solves(mdp: jaxmdp.MDP, repeats: int, selected: list[str] | None = None) -> 
         if selected and not any(word in name for word in selected):
             continue
         timing = time_compiled(lambda m, solve=solve: solve(m, tol=1e-3), mdp, repeats=repeats)
-        solution = jax.jit(lambda m, solve=solve: solve(m, tol=1e-3))(mdp)
+        compiled = jax.jit(lambda m, solve=solve: solve(m, tol=1e-3)).lower(mdp).compile()
+        solution = compiled(mdp)
         rows.append(
             {
                 "states": mdp.num_states,
@@ -278,6 +291,8 @@ def solves(mdp: jaxmdp.MDP, repeats: int, selected: list[str] | None = None) -> 
                 "converged": bool(solution.converged),
             }
         )
+        if profile and jax.devices()[0].platform == "gpu":
+            rows[-1]["kernels"] = kernel_profile(compiled, mdp)
         print(rows[-1], flush=True)
     return rows
 
@@ -330,11 +345,12 @@ def main() -> None:
     parser.add_argument(
         "--variants", nargs="*", help="only the rows whose name holds one of these words"
     )
+    parser.add_argument("--profile", action="store_true", help="the whole solves' kernels (GPU)")
     args = parser.parse_args()
     print(f"device: {device_name()}", flush=True)
     rows = []
     for num_states in args.sizes:
-        rows += measure(num_states, args.repeats, args.variants)
+        rows += measure(num_states, args.repeats, args.variants, args.profile)
     write_result("sparse_sweep", rows, markdown(rows))
 
 

@@ -89,6 +89,39 @@ def time_compiled(fn: Callable, *args, repeats: int = 5, warmup: int = 1) -> dic
     return {"compile_s": compile_s, "seconds": times[len(times) // 2], "min_s": times[0]}
 
 
+def kernel_profile(compiled: Callable, *args, per: int = 1, top: int = 25) -> list[dict]:
+    """The device kernels of one run of ``compiled(*args)`` (a GPU trace, ``jax.profiler``),
+    after one untraced run: per kernel name, its launches and device microseconds divided by
+    ``per`` (an env step's share, say), longest first; [] where the trace has no GPU plane."""
+    import glob
+    import tempfile
+
+    from jax.profiler import ProfileData
+
+    block(compiled(*args))
+    folder = tempfile.mkdtemp()
+    with jax.profiler.trace(folder):
+        block(compiled(*args))
+    totals: dict[str, list[float]] = {}
+    for path in glob.glob(f"{folder}/**/*.xplane.pb", recursive=True):
+        for plane in ProfileData.from_file(path).planes:
+            if not plane.name.startswith("/device:GPU"):
+                continue
+            for line in plane.lines:
+                if not line.name.startswith("Stream"):
+                    continue
+                for event in line.events:
+                    total = totals.setdefault(event.name, [0, 0.0])
+                    total[0] += 1
+                    total[1] += event.duration_ns
+    kernels = [
+        {"kernel": name, "launches": count / per, "device_us": ns / 1e3 / per}
+        for name, (count, ns) in totals.items()
+    ]
+    kernels.sort(key=lambda k: -k["device_us"])
+    return kernels[:top]
+
+
 @contextlib.contextmanager
 def small_kernel(enabled: bool):
     """Inside: value iteration of small dense MDPs runs its loop in one kernel on a GPU

@@ -2,6 +2,7 @@
 simulation, and the exact pruning oracle."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -95,14 +96,14 @@ def test_gap_driven_trials_close_tiger_s_gap_with_room_for_four_beliefs(tiger_ex
 @settings(max_examples=3, deadline=None)
 @given(seed=st.integers(0, 2**16))
 def test_point_based_bounds_bracket_the_exact_value_of_random_pomdps(seed):
-    pomdp = random_pomdp(seed)
+    # Tiger's sizes (2 states, 3 actions, 2 observations) and the Tiger tests' capacities and
+    # sweep limit: the gap-driven solves run the programs those tests compile.
+    pomdp = random_pomdp(seed, num_actions=3)
     exact = exact_value_iteration(pomdp, tol=1e-5)
-    runs = [(solver, "gap", 32) for solver in SOLVERS] + [(pbvi, "spread", 32)]
+    runs = [(solver, "gap", 64) for solver in SOLVERS] + [(pbvi, "spread", 64)]
     # Room for 4 beliefs: the trials replace rows, and every bound stays a bound.
     for solver, expansion, capacity in [*runs, (pbvi, "gap", 4)]:
-        solution = solver(
-            pomdp, tol=1e-3, max_beliefs=capacity, max_iterations=300, expansion=expansion
-        )
+        solution = solver(pomdp, tol=1e-3, max_beliefs=capacity, expansion=expansion)
         assert float(solution.lower) <= exact.initial + exact.error_bound + 1e-4
         assert float(solution.upper) >= exact.initial - 1e-4
     assert float(qmdp(pomdp).initial) >= exact.initial - 1e-4
@@ -127,7 +128,8 @@ def test_an_identity_observation_model_gives_the_mdp_s_values_through_every_solv
     for bound in (qmdp, fast_informed_bound):
         np.testing.assert_allclose(np.max(bound(pomdp).alpha, axis=0), optimal, atol=tolerance)
     for solver in SOLVERS:
-        solution = solver(pomdp, tol=1e-5, max_beliefs=16)
+        # Tiger's sizes and the Tiger tests' capacity: the programs those tests compile.
+        solution = solver(pomdp, tol=1e-5, max_beliefs=64)
         lower = [float(solution.policy.values(corner)) for corner in corners]
         upper = [float(upper_bound(solution, corner)) for corner in corners]
         np.testing.assert_allclose(lower, optimal, atol=tolerance, err_msg=solver.__name__)
@@ -182,6 +184,9 @@ def controller_values_by_linear_solve(pomdp: POMDP, controller) -> np.ndarray:
 # simulating seeds 0 .. 59 (seed 32: 8.07 reported, about 1.0 simulated; seed 36: 9.00
 # reported, 3.11 simulated, the value of repeating action 2), with PBVI's expansion.
 GREEDY_FALLS_SHORT = [32, 36]
+# Both seeds' evaluations run this many steps, past their default horizons (98 and 89 steps,
+# where the truncation falls below 1e-3), so the four evaluations compile two programs.
+GREEDY_FALLS_SHORT_HORIZON = 100
 
 
 @pytest.mark.parametrize("seed", GREEDY_FALLS_SHORT)
@@ -190,10 +195,13 @@ def test_lower_is_earned_by_the_returned_policy_where_greedy_on_the_vectors_is_n
     pomdp = random_pomdp(seed, 3, 3, 2, discount=0.9)
     solution = solver(pomdp, tol=1e-3, max_beliefs=8, max_iterations=6, expansion="spread")
     vectors_value = float(solution.vectors.values(pomdp.initial_belief))
-    greedy = evaluate_policy(pomdp, solution.vectors, jax.random.PRNGKey(0), num_episodes=4000)
+    simulate = functools.partial(
+        evaluate_policy, num_episodes=4000, horizon=GREEDY_FALLS_SHORT_HORIZON
+    )
+    greedy = simulate(pomdp, solution.vectors, jax.random.PRNGKey(0))
     # The regression case is real: greedy on the vectors falls short of their value.
     assert float(greedy.high) < vectors_value
-    evaluation = evaluate_policy(pomdp, solution.policy, jax.random.PRNGKey(0), num_episodes=4000)
+    evaluation = simulate(pomdp, solution.policy, jax.random.PRNGKey(0))
     margin = 3 * float(evaluation.standard_error) + float(evaluation.truncation)
     assert float(evaluation.mean) >= float(solution.lower) - margin
     assert float(solution.lower) <= float(solution.upper)
@@ -276,13 +284,31 @@ class FiniteStateControllerLike:
 SMALL_ROCK_SAMPLE = {"tol": 1e-3, "max_beliefs": 32, "sweeps_per_expansion": 1}
 
 
+@pytest.fixture(scope="module")
+def small_rock_sample():
+    """(RockSample(3, 2) of seed 0, solve): ``solve(solver, sweeps, expansion)`` solves it in
+    the setting above, each setting once for the module (two tests read PBVI's 20 sweeps)."""
+    pomdp = rock_sample(3, 2, layout="random", seed=0)
+    solutions = {}
+
+    def solve(solver, sweeps, expansion):
+        setting = (solver.__name__, sweeps, expansion)
+        if setting not in solutions:
+            solutions[setting] = solver(
+                pomdp, **SMALL_ROCK_SAMPLE, max_iterations=sweeps, expansion=expansion
+            )
+        return solutions[setting]
+
+    return pomdp, solve
+
+
 @pytest.mark.parametrize(("solver", "sweeps"), [(pbvi, 20), (perseus, 30)])
 def test_the_controller_realises_the_vectors_value_where_the_old_construction_did_not(
-    solver, sweeps
+    solver, sweeps, small_rock_sample
 ):
-    pomdp = rock_sample(3, 2, layout="random", seed=0)
+    pomdp, solve = small_rock_sample
     tol = SMALL_ROCK_SAMPLE["tol"]
-    solution = solver(pomdp, **SMALL_ROCK_SAMPLE, max_iterations=sweeps, expansion="spread")
+    solution = solve(solver, sweeps, "spread")
     vectors_value = float(solution.vectors.values(pomdp.initial_belief))
     blind = np.asarray(blind_policy_bound(pomdp, tol=tol).alpha, np.float64)
     old = old_construction_value(pomdp, solution, blind)
@@ -302,27 +328,34 @@ def test_the_controller_realises_the_vectors_value_where_the_old_construction_di
     assert float(evaluation.mean) >= float(solution.lower) - margin
 
 
-def test_gap_driven_trials_tighten_the_upper_bound_where_pbvi_s_expansion_left_it_loose():
+def test_gap_driven_trials_tighten_the_upper_bound_where_pbvi_s_expansion_left_it_loose(
+    small_rock_sample,
+):
     # The setting above, 20 sweeps: PBVI's expansion spreads the 32 beliefs for the lower
     # bound and the upper bound stays near the fast informed bound's 15.70 (gap 0.96); the
     # trials put them where the bounds are apart (gap 0.55, upper 15.29, same lower).
-    pomdp = rock_sample(3, 2, layout="random", seed=0)
-    spread, gap = (
-        pbvi(pomdp, **SMALL_ROCK_SAMPLE, max_iterations=20, expansion=expansion)
-        for expansion in ("spread", "gap")
-    )
+    _, solve = small_rock_sample
+    spread, gap = (solve(pbvi, 20, expansion) for expansion in ("spread", "gap"))
     assert float(gap.gap) < 0.75 * float(spread.gap)
     assert float(gap.upper) < float(spread.upper) - 0.2
     # Both are bounds on the same V*(b_0).
     assert max(float(spread.lower), float(gap.lower)) <= min(float(spread.upper), float(gap.upper))
 
 
-def test_every_belief_of_the_set_is_a_distribution():
+def test_every_belief_of_the_set_is_a_distribution(small_rock_sample):
     # Seed 36 once grew a zero row: the expansion took a candidate for a slot filled during
-    # the same expansion, the successor of an empty (all-zero) belief.
+    # the same expansion, the successor of an empty (all-zero) belief. Any expansion into a
+    # set with empty slots can do that (the old code did in the first, at sweep 5), so seed
+    # 36 runs the regression tests' 6 sweeps (their programs); RockSample's sets above fill
+    # their 32 rows by an expansion a sweep.
     pomdp = random_pomdp(36, 3, 3, 2, discount=0.9)
-    for solver in SOLVERS:
-        solution = solver(pomdp, tol=1e-3, max_beliefs=8, max_iterations=30, expansion="spread")
+    _, solve_rock_sample = small_rock_sample
+    solutions = [
+        solver(pomdp, tol=1e-3, max_beliefs=8, max_iterations=6, expansion="spread")
+        for solver in SOLVERS
+    ]
+    solutions += [solve_rock_sample(pbvi, 20, "spread"), solve_rock_sample(perseus, 30, "spread")]
+    for solution in solutions:
         used = np.asarray(solution.belief_mask)
         assert used.sum() > 1
         np.testing.assert_allclose(np.asarray(solution.beliefs)[used].sum(1), 1.0, atol=1e-5)
@@ -333,8 +366,9 @@ def test_solvers_vmap_over_discounts_and_stacked_pomdps():
     batched = jax.vmap(lambda p: fast_informed_bound(p).initial)(pomdps)
     np.testing.assert_allclose(batched[0], fast_informed_bound(tiger(0.9)).initial, rtol=1e-5)
     np.testing.assert_allclose(batched[1], fast_informed_bound(tiger(0.95)).initial, rtol=1e-5)
-    solutions = jax.vmap(lambda p: pbvi(p, tol=1e-2, max_beliefs=16, max_iterations=200))(pomdps)
-    single = pbvi(tiger(0.9), tol=1e-2, max_beliefs=16, max_iterations=200)
+    # The capacity of the Tiger tests: the single solve runs the program they compile.
+    solutions = jax.vmap(lambda p: pbvi(p, tol=1e-2, max_beliefs=64))(pomdps)
+    single = pbvi(tiger(0.9), tol=1e-2, max_beliefs=64)
     np.testing.assert_allclose(solutions.lower[0], single.lower, rtol=1e-4)
     np.testing.assert_allclose(solutions.upper[0], single.upper, rtol=1e-4)
     assert bool(jnp.all(solutions.lower <= solutions.upper))

@@ -8,8 +8,12 @@ builds only its own rows of a sparse and a dense MDP (:func:`jaxmdp.distributed.
 from_process_rows`, the rows drawn state by state from per-state seeds so no process needs
 the others'), shards a grid MDP with :func:`jaxmdp.placement.shard`, runs value iteration,
 modified policy iteration and policy evaluation on the global mesh, a
-:func:`jaxmdp.sweep.run` over it, gathers the results and saves them; this process
-compares every worker's results to its own one-process solves of the same MDPs.
+:func:`jaxmdp.sweep.run` over it (its members padded to a multiple of the processes),
+gathers the results and saves them; this process compares every worker's results to its
+own one-process solves of the same MDPs (each solver called eagerly, as on one host).
+
+Four processes run the sweep and sparse value iteration only: every program compiles in
+every process, 4 at once on the 2-core CI machine; the 2-process run has every solver.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ NUM_ACTIONS = 3
 NUM_SUCCESSORS = 6
 DISCOUNT = 0.9
 GRID_WALLS = ((1, 2), (3, 5), (4, 1), (0, 7))  # a 6 x 8 grid: 44 free cells
-SWEEP_DISCOUNTS = (0.5, 0.7, 0.8, 0.9, 0.95, 0.99)  # 6 members: padded on 4 devices
+SWEEP_DISCOUNTS = (0.5, 0.7, 0.8, 0.9, 0.99)  # 5 members: padded on 2 and 4 devices
 
 
 def state_rows(state: int, dense: bool) -> dict[str, np.ndarray]:
@@ -89,10 +93,27 @@ def sweep_member(hyperparameters, key):
     return {"values": values, "draw": jax.random.uniform(key)}
 
 
-def solve_everything(mdps, everything: bool = True) -> dict[str, np.ndarray]:
-    """The solves of a run on ``mdps = (sparse, dense, grid)``, gathered: with
-    ``everything`` False only sparse value iteration and the sweep (the 4-process run, on
-    the 2-core CI machine each program compiles in 4 processes at once)."""
+def distributed_solve(solver, mdp, *args, **options):
+    """``solver`` over the processes (:func:`jaxmdp.distributed.solve`, every process runs
+    it), its result gathered on every process."""
+    from jaxmdp import distributed
+
+    return distributed.gather(distributed.solve(solver, mdp, *args, **options))
+
+
+def eager_solve(solver, mdp, *args, **options):
+    """``solver`` called as on one host, eagerly (its checks and the program of an eager
+    call, cheaper to compile than distributed.solve's jit of it), its result on the host."""
+    import jax
+
+    return jax.device_get(solver(mdp, *args, **options))
+
+
+def solve_everything(mdps, solve, everything: bool = True) -> dict[str, np.ndarray]:
+    """The solves of a run on ``mdps = (sparse, dense, grid)``, each by
+    ``solve(solver, mdp, *args, **options)`` (:func:`distributed_solve` or
+    :func:`eager_solve`), and the sweep, gathered; with ``everything`` False only the sweep
+    and sparse value iteration (the 4-process run)."""
     import jax
 
     import jaxmdp
@@ -107,19 +128,18 @@ def solve_everything(mdps, everything: bool = True) -> dict[str, np.ndarray]:
         results[f"sweep/{key}"] = value
     solved = (("sparse", sparse), ("dense", dense), ("grid", grid))
     for name, mdp in solved if everything else solved[:1]:
-        vi = distributed.gather(distributed.solve(jaxmdp.value_iteration, mdp, tol=1e-9))
+        vi = solve(jaxmdp.value_iteration, mdp, tol=1e-9)
         results[f"{name}/vi_values"], results[f"{name}/vi_policy"] = vi.values, vi.policy
     if not everything:
         return results
-    mpi = distributed.solve(jaxmdp.modified_policy_iteration, sparse, tol=1e-9)
-    mpi = distributed.gather(mpi)
+    mpi = solve(jaxmdp.modified_policy_iteration, sparse, tol=1e-9)
     results["sparse/mpi_values"], results["sparse/mpi_policy"] = mpi.values, mpi.policy
     # The evaluated policies: VI's greedy ones, as every process holds them after the gather.
     for name, mdp, method in (("sparse", sparse, "exact"), ("grid", grid, "iterative")):
-        evaluated = distributed.solve(
+        evaluated = solve(
             jaxmdp.policy_evaluation, mdp, results[f"{name}/vi_policy"], tol=1e-9, method=method
         )
-        results[f"{name}/pe_values"] = distributed.gather(evaluated).values
+        results[f"{name}/pe_values"] = evaluated.values
     return results
 
 
@@ -158,12 +178,14 @@ def worker(process_id: int, num_processes: int, port: int, out: str) -> None:
     shards = sparse.transition.prob.addressable_shards
     assert len(shards) == 1 and shards[0].data.shape == (block, NUM_ACTIONS, NUM_SUCCESSORS)
     grid = placement.shard(grid_mdp(), mesh)
-    results = solve_everything((sparse, dense, grid), everything=num_processes <= 2)
+    results = solve_everything((sparse, dense, grid), distributed_solve, num_processes <= 2)
     np.savez(out, **results)
 
 
 def one_process_results() -> dict[str, np.ndarray]:
-    """The same solves in this process on one device (the reference)."""
+    """The same solves in this process on one device, each solver called eagerly (the
+    reference: the MDPs from_process_rows builds for one process, solved as a one-host user
+    solves them)."""
     import jax
     from conftest import enable_x64
     from jax.sharding import Mesh
@@ -176,7 +198,7 @@ def one_process_results() -> dict[str, np.ndarray]:
         dense = distributed.from_process_rows(
             lambda start, stop: build_rows(start, stop, True), NUM_STATES, mesh, discount=DISCOUNT
         )
-        return solve_everything((sparse, dense, grid_mdp()))
+        return solve_everything((sparse, dense, grid_mdp()), eager_solve)
 
 
 def free_port() -> int:
@@ -231,6 +253,7 @@ def reference():
 
 @pytest.mark.parametrize("num_processes", [2, 4])
 def test_processes_give_the_values_and_policies_of_one_process(num_processes, reference, tmp_path):
+    assert len(SWEEP_DISCOUNTS) % num_processes  # the sweep is padded
     for out in run_processes(num_processes, tmp_path):
         results = np.load(out)
         expected = len(reference) if num_processes <= 2 else 4  # the sweep, sparse VI

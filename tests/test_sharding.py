@@ -1,12 +1,14 @@
-"""One MDP sharded along its states over 2 and 4 forced CPU devices (jaxmdp.placement.shard)
-gives the results of one device (issues 13 and 20).
+"""One MDP sharded along its states over 4 forced CPU devices (jaxmdp.placement.shard) gives
+the results of one device (issues 13 and 20).
 
 The sharded solves run in one subprocess with 4 host devices
 (XLA_FLAGS=--xla_force_host_platform_device_count=4 must be set before JAX starts, as in
-tests/test_sweep_devices.py), on meshes of the first 2 and of all 4 devices; it writes the
-solutions to an .npz that this process compares to its own one-device solves. Both forms of
-the sparse ``expect`` run there: one pass (GPU, small S) and the CPU's loop over blocks of
-states, each checked to all-gather only the values, never the layout.
+tests/test_sweep_devices.py), on a mesh of all 4; it writes the solutions to an .npz that
+this process compares to its own one-device solves. Both forms of the sparse ``expect`` run
+there: one pass (GPU, small S) and the CPU's loop over blocks of states, each checked to
+all-gather only the values, never the layout (in the optimised HLO that XLA dumps of the
+value iteration program the solve ran). One device count: a mesh of 2 of the 4 devices ran
+the same code (shard, the solvers under GSPMD) and compiled every program again.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from conftest import enable_x64, run_on_forced_cpu_devices
 import jaxmdp
 from jaxmdp import placement
 
-NUM_STATES = 48  # divisible by 2 and 4
+NUM_DEVICES = 4
+NUM_STATES = 48  # divisible by NUM_DEVICES
 
 
 def family():
@@ -45,12 +48,14 @@ def solve_all(mdp) -> dict[str, np.ndarray]:
 
 
 SCRIPT = """
-import sys
+import glob, os, sys
+# XLA writes the optimised HLO of every value_iteration program it compiles to the dump
+# folder: the all-gathers are read from the program the eager solve ran (no second compile).
+os.environ["XLA_FLAGS"] += " --xla_dump_to={dump} --xla_dump_hlo_module_re=jit__value_iteration"
 sys.path.insert(0, {tests!r})
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
-assert len(jax.devices()) == 4, jax.devices()
 from jax.sharding import Mesh
 import jaxmdp
 from jaxmdp import placement
@@ -58,42 +63,52 @@ import test_sharding as case
 
 import jaxmdp.gathers as gathers_module
 
+devices = case.NUM_DEVICES
+assert len(jax.devices()) == devices, jax.devices()
 mdp = jaxmdp.MDP.from_sparse(*case.family())
 one_chunk = gathers_module.CPU_SUCCESSOR_CHUNK
 results = {{}}
-for devices in (2, 4):
-    mesh = Mesh(np.asarray(jax.devices()[:devices]), ("states",))
-    sharded = placement.shard(mdp, mesh)
-    assert len(sharded.transition.prob.sharding.device_set) == devices
-    assert sharded.transition.prob.addressable_shards[0].data.shape[0] == case.NUM_STATES // devices
-    for path, chunk in [("one-pass", one_chunk), ("chunked", 7)]:
-        # "chunked": the CPU expect's loop over chunks of successor columns (K = 20)
-        gathers_module.CPU_SUCCESSOR_CHUNK = chunk
-        jax.clear_caches()  # the solvers' jits were traced with the other form
-        for name, value in case.solve_all(sharded).items():
-            results[f"{{devices}}/{{path}}/{{name}}"] = value
-        # Each device sums its own rows: XLA all-gathers the values [S], never the layout.
-        solve = jax.jit(lambda m: jaxmdp.value_iteration(m, tol=1e-9))
-        gathers = [line for line in solve.lower(sharded).compile().as_text().splitlines()
-                   if " all-gather(" in line]
+mesh = Mesh(np.asarray(jax.devices()), ("states",))
+sharded = placement.shard(mdp, mesh)
+assert len(sharded.transition.prob.sharding.device_set) == devices
+assert sharded.transition.prob.addressable_shards[0].data.shape[0] == case.NUM_STATES // devices
+
+
+def value_iteration_programs():
+    return set(glob.glob(os.path.join({dump!r}, "*jit__value_iteration*after_optimizations.txt")))
+
+
+for path, chunk in [("one-pass", one_chunk), ("chunked", 7)]:
+    # "chunked": the CPU expect's loop over chunks of successor columns (K = 20)
+    gathers_module.CPU_SUCCESSOR_CHUNK = chunk
+    jax.clear_caches()  # the solvers' jits were traced with the other form
+    earlier = value_iteration_programs()
+    for name, value in case.solve_all(sharded).items():
+        results[f"{{path}}/{{name}}"] = value
+    # Each device sums its own rows: XLA all-gathers the values [S], never the layout.
+    programs = value_iteration_programs() - earlier
+    assert programs, (path, os.listdir({dump!r}))
+    for program in programs:
+        with open(program) as text:
+            gathers = [line for line in text if " all-gather(" in line]
         layout = f"[{{case.NUM_STATES}},5,20]"
         assert gathers and not any(layout in line for line in gathers), (path, gathers)
 np.savez({out!r}, **results)
 """
 
 
-def test_sharded_solves_on_two_and_four_devices_equal_one_device(tmp_path):
-    out = tmp_path / "sharded.npz"
+def test_sharded_solves_on_four_devices_equal_one_device(tmp_path):
+    out, dump = tmp_path / "sharded.npz", tmp_path / "hlo"
     tests = str(Path(__file__).resolve().parent)
-    run_on_forced_cpu_devices(SCRIPT.format(tests=tests, out=str(out)))
+    script = SCRIPT.format(tests=tests, out=str(out), dump=str(dump))
+    run_on_forced_cpu_devices(script, NUM_DEVICES)
     sharded = np.load(out)
     with enable_x64():
         single = solve_all(jaxmdp.MDP.from_sparse(*family()))
-    for devices in (2, 4):
-        for path in ("one-pass", "chunked"):
-            for name, value in single.items():
-                key = f"{devices}/{path}/{name}"
-                np.testing.assert_allclose(sharded[key], value, rtol=1e-10, atol=1e-10, err_msg=key)
+    for path in ("one-pass", "chunked"):
+        for name, value in single.items():
+            key = f"{path}/{name}"
+            np.testing.assert_allclose(sharded[key], value, rtol=1e-10, atol=1e-10, err_msg=key)
     assert np.abs(single["vi_values"]).max() > 1.0  # a real solve, not all zeros
 
 

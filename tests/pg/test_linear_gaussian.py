@@ -6,6 +6,8 @@ gradient), long finite horizons (for the stationary fixed point), and scipy's di
 and Lyapunov solvers (for the LQR optimum and the Stein equation).
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -38,7 +40,7 @@ def problem(discount=0.9):
     params = lg.ControllerParams(
         gain=jnp.asarray(rng.normal(size=(ACTIONS, STATES)) * 0.1),
         offset=jnp.asarray(rng.normal(size=ACTIONS) * 0.2),
-        std=jnp.asarray(0.7),
+        std=jnp.asarray(0.7, float),  # not weakly typed, as unravelled w are (shared programs)
     )
     gaussian = lg.GaussianReward(
         target=jnp.asarray(rng.normal(size=2)),
@@ -61,14 +63,40 @@ def relative_error(a, b):
     return np.max(np.abs(a - b)) / np.max(np.abs(b))
 
 
+# Most of this file's time is XLA compiling, one program per horizon (static) and reward type,
+# so the finite horizons the properties do not depend on are all HORIZON, and the references
+# below are jitted once and shared between tests.
+HORIZON = 10
+
+
+@functools.partial(jax.jit, static_argnames="horizon")
+def occupancy(system, params, horizon):
+    """sum_t gamma^t moments of p_t (the Fisher's measure) over ``horizon`` steps."""
+    return lg.occupancy_moments(lg.closed_loop(system, params), system.discount, horizon)
+
+
+weighted_moments = jax.jit(lg.rts_moments, static_argnums=3)  # sum_t q_t by RTS
+
+
+@jax.jit
+def policy_curvature(params, moments):
+    """[P, P] -d^2/dw^2 expected_log_policy(w, moments) at ``params`` over every coordinate of
+    ravel_pytree(params) (-H2 for the reward-weighted moments, the Fisher G for occupancy)."""
+    theta, unravel = ravel_pytree(params)
+    return -jax.hessian(lambda w: lg.expected_log_policy(unravel(w), moments))(theta)
+
+
 @pytest.mark.parametrize("kind", ["gaussian", "quadratic"])
 def test_forward_backward_and_rts_gradients_equal_finite_differences(x64, kind):
     system, params, rewards = problem()
-    reward, horizon = rewards[kind], 6
+    reward, horizon = rewards[kind], HORIZON
     rts = flat(lg.gradient(system, reward, params, horizon, "rts"))
     fb = flat(lg.gradient(system, reward, params, horizon, "forward_backward"))
     theta, unravel = ravel_pytree(params)
-    value = jax.jit(lambda w: lg.expected_return(system, reward, unravel(w), horizon))
+
+    def value(w):
+        return float(lg.expected_return(system, reward, unravel(w), horizon))
+
     step = 1e-5
     central = np.array(
         [
@@ -84,14 +112,15 @@ def test_forward_backward_and_rts_gradients_equal_finite_differences(x64, kind):
 def test_infinite_horizon_fixed_point_is_the_limit_of_long_discounted_horizons(x64, kind):
     system, params, rewards = problem(discount=0.8)
     reward = rewards[kind]
-    stationary_start = lg.stationary_system(system, params)
+    stationary_start = jax.jit(lg.stationary_system)(system, params)
     stationary = lg.InfiniteHorizon(start="stationary")
     infinite = flat(lg.gradient(system, reward, params, stationary))
-    # gamma^300 = 1e-29: the truncation is far below rounding
-    finite = flat(lg.gradient(stationary_start, reward, params, 300))
+    # gamma^2000 = 1e-194: the truncation is far below rounding (H = 2000: the programs of
+    # the test below)
+    finite = flat(lg.gradient(stationary_start, reward, params, 2000))
     assert relative_error(finite, infinite) < 1e-10
     np.testing.assert_allclose(
-        float(lg.expected_return(stationary_start, reward, params, 300)),
+        float(lg.expected_return(stationary_start, reward, params, 2000)),
         float(lg.expected_return(system, reward, params, stationary)),
         rtol=1e-12,
     )
@@ -102,7 +131,8 @@ def test_lectures_infinite_horizon_from_the_start_is_a_long_finite_horizon(x64, 
     """horizon=None: the first tau-hat terms from the system's own start, then the stationary
     tail. Reference: the finite RTS recursion over H = 2000 from the same start (gamma^2000 is
     1e-92, so its truncation is far below rounding); gradient, return and the natural
-    direction (the occupancy tail) agree to 1e-6."""
+    direction (the occupancy tail; its reference G^-1 g with the Fisher of the occupancy over
+    H) agree to 1e-6."""
     system, params, rewards = problem(discount=0.9)
     reward = rewards[kind]
     lecture = None  # InfiniteHorizon(): from the start, tau-hat = 100 (0.9^100 = 3e-5)
@@ -113,10 +143,13 @@ def test_lectures_infinite_horizon_from_the_start_is_a_long_finite_horizon(x64, 
         float(lg.expected_return(system, reward, params, long)),
         rtol=1e-6,
     )
-    finite = {}
+    # the finite references: the gradient, and the natural direction G^-1 g with the Fisher
+    # G of the occupancy over H (the curvature of expected_log_policy, as direction has it)
+    gradient = flat(lg.gradient(system, reward, params, long))
+    fisher = policy_curvature(params, occupancy(system, params, long))
+    finite = {"steepest": gradient, "natural": np.linalg.solve(np.asarray(fisher), gradient)}
     for method in ("steepest", "natural"):  # steepest is the gradient
         infinite = flat(lg.direction(system, reward, params, lecture, method))
-        finite[method] = flat(lg.direction(system, reward, params, long, method))
         assert relative_error(infinite, finite[method]) < 1e-6, method
     # jax.grad of the scheme's return (through the transient and the stationary tail's
     # dependence on w) is the same gradient
@@ -149,7 +182,8 @@ def test_lectures_infinite_horizon_runs_from_an_unstable_closed_loop(x64):
     with pytest.raises(ValueError, match="stationary start does not exist"):
         lg.gradient(system, reward, params, lg.InfiniteHorizon(start="stationary"))
     lecture = lg.InfiniteHorizon(transient=100)
-    infinite = flat(lg.gradient(system, reward, params, None))
+    # steepest is the gradient (from the one program of every direction, natural's below)
+    infinite = flat(lg.direction(system, reward, params, None, "steepest"))
     finite = flat(lg.gradient(system, reward, params, 200))
     assert np.all(np.isfinite(infinite)) and relative_error(infinite, finite) < 1e-8
     theta, unravel = ravel_pytree(params)
@@ -171,19 +205,23 @@ def test_lectures_infinite_horizon_runs_from_an_unstable_closed_loop(x64):
 
 def test_stein_and_stationary_covariance_match_scipy_lyapunov(x64):
     system, params, _ = problem()
-    loop = lg.closed_loop(system, params)
-    _, cov = lg.stationary_distribution(loop)
+    rhs = np.eye(SIZE)
+
+    @jax.jit  # one program, not one per operation
+    def solutions(system, params, rhs):
+        loop = lg.closed_loop(system, params)
+        return loop, lg.stationary_distribution(loop)[1], lg.solve_stein(loop.matrix, rhs, 0.7)
+
+    loop, cov, got = solutions(system, params, jnp.asarray(rhs))
     expected = scipy.linalg.solve_discrete_lyapunov(np.asarray(loop.matrix), loop.noise_cov)
     np.testing.assert_allclose(np.asarray(cov), expected, atol=1e-12)
-    rhs = np.eye(SIZE)
-    got = lg.solve_stein(loop.matrix, jnp.asarray(rhs), 0.7)
     expected = scipy.linalg.solve_discrete_lyapunov(np.sqrt(0.7) * np.asarray(loop.matrix), rhs)
     np.testing.assert_allclose(np.asarray(got), expected, atol=1e-12)
 
 
 def test_monte_carlo_return_and_gradient_agree_within_their_standard_errors(x64):
     system, params, rewards = problem()
-    reward, horizon, count = rewards["gaussian"], 6, 8_000
+    reward, horizon, count = rewards["gaussian"], HORIZON, 8_000
     returns, gradients = lg.sample_returns(
         system, reward, params, jax.random.key(3), horizon=horizon, num_trajectories=count
     )
@@ -213,7 +251,8 @@ def test_em_reaches_the_discounted_lqr_optimum(x64):
     optimum = scipy_lqr_gain(system, reward)
     np.testing.assert_allclose(lg.lqr_gain(system, reward), optimum, atol=1e-10)
     at_optimum = params.replace(gain=jnp.asarray(optimum), offset=jnp.zeros(ACTIONS))
-    gradient = lg.gradient(system, reward, at_optimum, None)
+    # steepest is the gradient (the program of the lectures' test, quadratic reward)
+    gradient = lg.direction(system, reward, at_optimum, None, "steepest")
     assert np.max(np.abs(np.asarray(gradient.gain))) < 1e-9
     em = lg.train(
         system, reward, params, method="em", num_iterations=2000, horizon=None, learn_std=False
@@ -230,8 +269,9 @@ def test_train_runs_equals_one_train_per_run(x64):
     methods (every direction evaluated, lax.switch as a select) and with one method (only that
     direction compiled)."""
     system, params, rewards = problem()
-    reward, horizon = rewards["quadratic"], 8
-    for methods, rates in ((["steepest", "em", "natural"], [0.01, 0.5, 0.2]), ("em", [1.0, 0.3])):
+    reward, horizon = rewards["quadratic"], HORIZON
+    # run order em, natural; groups in LG_METHODS order, natural first: the runs are reordered
+    for methods, rates in ((["em", "natural"], [0.5, 0.2]), ("steepest", [0.01, 0.003])):
         runs = lg.train_runs(
             system,
             reward,
@@ -263,23 +303,21 @@ def test_train_runs_equals_one_train_per_run(x64):
 
 def test_newton_equals_em_for_fixed_std_and_natural_solves_the_fisher(x64):
     system, params, rewards = problem()
-    reward, horizon = rewards["gaussian"], 10
+    reward, horizon = rewards["gaussian"], HORIZON
     newton = lg.direction(system, reward, params, horizon, "newton", learn_std=False)
     em = lg.direction(system, reward, params, horizon, "em", learn_std=False)
     np.testing.assert_allclose(flat(newton), flat(em), rtol=1e-8, atol=1e-12)
     # natural: G d = g on (K, m), with the Fisher of the Gaussian policy
     # G = sum_t gamma^t E_{p_t}[psi psi^T] / sigma^2 (x) I (Kakade 2001; psi = [s; 1])
     natural = lg.direction(system, reward, params, horizon, "natural", learn_std=False)
-    occupancy = jax.jit(
-        lambda s, w: lg.occupancy_moments(lg.closed_loop(s, w), s.discount, horizon)
-    )(system, params)
+    measure = occupancy(system, params, horizon)
     gram = np.block(
         [
             [
-                np.asarray(occupancy.second)[:STATES, :STATES],
-                np.asarray(occupancy.first)[:STATES, None],
+                np.asarray(measure.second)[:STATES, :STATES],
+                np.asarray(measure.first)[:STATES, None],
             ],
-            [np.asarray(occupancy.first)[None, :STATES], np.asarray(occupancy.mass)[None, None]],
+            [np.asarray(measure.first)[None, :STATES], np.asarray(measure.mass)[None, None]],
         ]
     )
     grad = lg.gradient(system, reward, params, horizon)
@@ -296,7 +334,7 @@ def test_natural_and_steepest_carry_the_reward_scale_newton_and_em_do_not(x64):
     absolute step size therefore cannot suit natural on every problem (the arms' rewards are
     tiny at the start): :func:`lg.step_units` gives each a step of the reward's scale."""
     system, params, rewards = problem()
-    reward, horizon, scale = rewards["quadratic"], 10, 1e-3
+    reward, horizon, scale = rewards["quadratic"], HORIZON, 1e-3
     # R = offset - (z - z*)^T W (z - z*): scaling offset and W scales R
     scaled = lg.QuadraticReward(
         weight=reward.weight * scale, target=reward.target, offset=reward.offset * scale
@@ -312,7 +350,7 @@ def test_step_units_undo_the_reward_scale(x64):
     reward's scale; the units are 1 / lambda_max(-H2) and Z_occ / Z_Q, recomputed here from
     the Hessian of expected_log_policy and the two measures' masses."""
     system, params, rewards = problem()
-    reward, horizon, scale = rewards["quadratic"], 10, 1e-3
+    reward, horizon, scale = rewards["quadratic"], HORIZON, 1e-3
     scaled = lg.QuadraticReward(
         weight=reward.weight * scale, target=reward.target, offset=reward.offset * scale
     )
@@ -323,15 +361,14 @@ def test_step_units_undo_the_reward_scale(x64):
         step = flat(lg.direction(system, reward, params, horizon, method)) * units[method]
         scaled_step = flat(lg.direction(system, scaled, params, horizon, method))
         np.testing.assert_allclose(scaled_step * scaled_units[method], step, rtol=1e-7)
-    weighted = lg.rts_moments(system, reward, params, horizon)
-    occupancy = lg.occupancy_moments(lg.closed_loop(system, params), system.discount, horizon)
-    theta, unravel = ravel_pytree(params)
-    curvature = -jax.hessian(lambda w: lg.expected_log_policy(unravel(w), weighted))(theta)
+    weighted = weighted_moments(system, reward, params, horizon)
+    curvature = policy_curvature(params, weighted)
     np.testing.assert_allclose(
         units["steepest"], 1.0 / np.linalg.eigvalsh(np.asarray(curvature))[-1], rtol=1e-10
     )
+    occupancy_mass = occupancy(system, params, horizon).mass
     np.testing.assert_allclose(
-        units["natural"], float(occupancy.mass) / float(weighted.mass), rtol=1e-10
+        units["natural"], float(occupancy_mass) / float(weighted.mass), rtol=1e-10
     )
 
 
@@ -340,7 +377,7 @@ def test_the_return_bound_holds_and_is_attained(x64):
     reward's mode (no drift, tiny noise) earns the bound, 1 / sqrt(det(2 pi L)) a step."""
     system, params, rewards = problem()
     for reward in rewards.values():
-        for horizon in (10, None):
+        for horizon in (HORIZON, None):
             bound = lg.return_bound(reward, system.discount, lg.InfiniteHorizon())
             if horizon is not None:
                 bound = lg.return_bound(reward, system.discount, horizon)
@@ -384,7 +421,7 @@ def test_a_direction_at_a_diverged_return_raises(x64, monkeypatch):
     at the same w with an honest U it returns them."""
     system, params, rewards = problem()
     reward = rewards["gaussian"]
-    honest = lg.direction(system, reward, params, 10, "natural")
+    honest = lg.direction(system, reward, params, HORIZON, "natural")
     assert np.all(np.isfinite(flat(honest)))
     computed = lg.directions._direction_jit
 
@@ -394,17 +431,17 @@ def test_a_direction_at_a_diverged_return_raises(x64, monkeypatch):
 
     monkeypatch.setattr(lg.directions, "_direction_jit", diverged)
     with pytest.raises(FloatingPointError, match="direction: the expected return is 1e"):
-        lg.direction(system, reward, params, 10, "natural")
+        lg.direction(system, reward, params, HORIZON, "natural")
 
 
 def test_em_with_std_is_the_weighted_maximum_likelihood(x64):
     """The M-step maximises expected_log_policy(w, moments) over all of (K, m, sigma)."""
     system, params, rewards = problem()
-    reward, horizon = rewards["gaussian"], 10
+    reward, horizon = rewards["gaussian"], HORIZON
     step = lg.direction(system, reward, params, horizon, "em")
     updated = jax.tree_util.tree_map(jnp.add, params, step)
-    moments = jax.jit(lg.rts_moments, static_argnums=3)(system, reward, params, horizon)
-    stationary = flat(jax.grad(lg.expected_log_policy)(updated, moments))
+    moments = weighted_moments(system, reward, params, horizon)
+    stationary = flat(jax.jit(jax.grad(lg.expected_log_policy))(updated, moments))
     assert np.max(np.abs(stationary)) < 1e-9 * float(moments.mass)
 
 
@@ -426,7 +463,7 @@ def test_bad_inputs_raise_clear_errors(x64):
     with pytest.raises(ValueError, match="InfiniteHorizon.start is 'stationry'"):
         lg.gradient(system, reward, params, lg.InfiniteHorizon(start="stationry"))
     # a finite horizon is fine with the same gain
-    assert np.all(np.isfinite(flat(lg.gradient(system, reward, unstable, 4))))
+    assert np.all(np.isfinite(flat(lg.gradient(system, reward, unstable, HORIZON))))
     with pytest.raises(ValueError, match="needs system.discount < 1"):
         lg.expected_return(system.replace(discount=1.0), reward, params, None)
     with pytest.raises(ValueError, match="params.std is -0.5"):
@@ -450,7 +487,7 @@ def test_restricted_gain_em_is_each_actions_least_squares_on_its_own_states(x64)
     action i, the weighted least squares of a_i on [s_j (mask[i, j] = 1); 1] (reference: the
     normal equations solved in NumPy from the RTS moments)."""
     system, params, rewards = problem()
-    reward, horizon = rewards["gaussian"], 8
+    reward, horizon = rewards["gaussian"], HORIZON
     mask = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
     params = params.replace(gain=params.gain * mask)
     full = lg.gradient(system, reward, params, horizon)
@@ -458,7 +495,7 @@ def test_restricted_gain_em_is_each_actions_least_squares_on_its_own_states(x64)
     np.testing.assert_allclose(np.asarray(restricted.gain), np.asarray(full.gain) * mask)
     step = lg.direction(system, reward, params, horizon, "em", gain_mask=mask)
     updated = jax.tree_util.tree_map(jnp.add, params, step)
-    moments = jax.jit(lg.rts_moments, static_argnums=3)(system, reward, params, horizon)
+    moments = weighted_moments(system, reward, params, horizon)
     second, first, mass = (
         np.asarray(leaf) for leaf in (moments.second, moments.first, moments.mass)
     )

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import enable_x64
+from helpers_solvers import fresh_solver_programs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -290,13 +291,15 @@ SOLVERS = {
 }
 
 
-def _solve_batch(name: str, mdps: jaxmdp.MDP, tols: jax.Array, policies: jax.Array):
-    """One vmapped, jitted solve of a stacked batch: (values or gain, error_bound, converged)."""
-    return _batched_solver(name)(mdps, tols, policies)
-
-
 @functools.cache
 def _batched_solver(name: str):
+    """:func:`batched_solver` of ``name``, one per solver for the whole session."""
+    return batched_solver(name)
+
+
+def batched_solver(name: str):
+    """A new vmapped, jitted solve of a stacked batch, ``(mdps, tols, policies) -> (values or
+    gain, error_bound, converged)``: traced at its first call."""
     solve = SOLVERS[name][0]
 
     def one(mdp, tol, policy):
@@ -320,10 +323,14 @@ class Counts:
     steady_s: float = 0.0  # a second solve of the same batch (with ``repeat``)
 
 
-def run_campaign(name: str, layout: str, dtype, draws_: list[Draw], repeat=False) -> Counts:
+def run_campaign(
+    name: str, layout: str, dtype, draws_: list[Draw], repeat=False, solve_batch=None
+) -> Counts:
     """Solves every draw (one vmapped batch) and checks the certificate against the float64
     reference: error <= error_bound always, error <= tol where converged. ``repeat``: solve
-    the batch a second time, for the steady time."""
+    the batch a second time, for the steady time. ``solve_batch``: the batched solve (a
+    :func:`batched_solver`); None: the session's ``_batched_solver(name)``."""
+    solve_batch = _batched_solver(name) if solve_batch is None else solve_batch
     if name == "relative_value_iteration":  # unichain: full support, no terminal state
         draws_ = [dataclasses.replace(d, with_terminal=False, discount=0.9) for d in draws_]
     elif name == "soft_value_iteration":  # V_tau is finite: discount < 1 or all proper
@@ -336,11 +343,11 @@ def run_campaign(name: str, layout: str, dtype, draws_: list[Draw], repeat=False
     batch = jaxmdp.stack(mdps)
     counts = Counts()
     start = time.perf_counter()
-    results, bounds, converged = jax.device_get(_solve_batch(name, batch, tols, policies))
+    results, bounds, converged = jax.device_get(solve_batch(batch, tols, policies))
     counts.first_call_s = time.perf_counter() - start
     if repeat:
         start = time.perf_counter()
-        jax.block_until_ready(_solve_batch(name, batch, tols, policies))
+        jax.block_until_ready(solve_batch(batch, tols, policies))
         counts.steady_s = time.perf_counter() - start
     for draw, mdp, result, bound, ok in zip(draws_, mdps, results, bounds, converged, strict=True):
         reference = SOLVERS[name][1](mdp, draw)
@@ -558,10 +565,10 @@ def test_a_huge_tol_is_certified_without_a_warning():
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         for mdp in cases:
+            reference = reference_values(mdp)
             for tol in (1e5, 1e3):
                 for solve in (jaxmdp.value_iteration, jaxmdp.modified_policy_iteration):
                     solution = solve(mdp, tol=tol)
-                    reference = reference_values(mdp)
                     error = np.max(np.abs(np.asarray(solution.values, np.float64) - reference))
                     assert bool(solution.converged), (solve.__name__, tol)
                     assert error <= float(solution.error_bound) <= tol
@@ -629,12 +636,9 @@ def test_campaign_certificates_hold_through_the_successor_major_backups(monkeypa
 
     monkeypatch.setattr(array_layouts.SparseTransition, "solver_backups", spy)
     monkeypatch.setattr(array_layouts, "SUCCESSOR_MAJOR_BACKENDS", {jax.default_backend()})
-    _batched_solver.cache_clear()
-    jax.clear_caches()  # programs traced with the generic backups
+    fresh_solver_programs(monkeypatch)  # the library's were traced with the generic backups
     draws_ = collect_draws(CI_DRAWS, seed=hash((name, "successor-major")) % 1000)
-    counts = run_campaign(name, "sparse", np.float32, draws_)
-    _batched_solver.cache_clear()  # the next tests trace the generic backups again
-    jax.clear_caches()
+    counts = run_campaign(name, "sparse", np.float32, draws_, solve_batch=batched_solver(name))
     assert any(isinstance(b, array_layouts.SuccessorMajorBackups) for b in made)
     assert counts.runs > 0 and counts.converged > 0
     assert counts.bound_violations == 0, counts.worst

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import enable_x64
+from helpers_solvers import fresh_solver_programs
 
 import jaxmdp
 from jaxmdp import array_layouts, bellman, gathers, placement, solvers
@@ -50,17 +51,29 @@ def test_sparse_and_dense_layouts_give_the_same_results(x64):
         np.testing.assert_array_equal(a.policy, b.policy)
 
 
+def dense_policy_values(dense: jaxmdp.MDP, policy) -> np.ndarray:
+    """V^pi of a dense MDP without terminal states by the dense solve in float64 numpy:
+    (I - gamma P_pi) V = R_pi, for [S] actions or [S, A] probabilities."""
+    prob = np.asarray(dense.transition.prob, np.float64)
+    policy = np.asarray(policy)
+    probs = np.eye(prob.shape[1])[policy] if policy.ndim == 1 else policy
+    transition = np.einsum("sa,sat->st", probs, prob)
+    rewards = np.sum(probs * np.asarray(dense.reward, np.float64), axis=1)
+    discount = float(dense.discount)
+    return np.linalg.solve(np.eye(len(rewards)) - discount * transition, rewards)
+
+
 def test_iterative_evaluation_meets_its_stated_tolerance(x64):
     """||V - V^pi|| <= tol, verified against the dense solve, and the residual bound
     ||V - V^pi|| <= ||T_pi V - V|| / (1 - gamma) holds; also for stochastic policies."""
-    sparse, _ = sparse_and_dense(discount=0.95)
+    sparse, dense = sparse_and_dense(discount=0.95)
     rng = np.random.default_rng(3)
     stochastic = rng.dirichlet(np.ones(5), size=60)
     for policy in (jnp.asarray(rng.integers(0, 5, 60)), jnp.asarray(stochastic)):
-        exact = jaxmdp.policy_evaluation(sparse, policy, method="exact")
+        exact = dense_policy_values(dense, policy)
         for tol in (1e-3, 1e-9):
             iterative = jaxmdp.policy_evaluation(sparse, policy, method="iterative", tol=tol)
-            error = sup(iterative.values, exact.values)
+            error = sup(iterative.values, exact)
             assert bool(iterative.converged)
             assert error <= tol
             assert error <= float(iterative.residual) / (1 - 0.95) + 1e-12
@@ -157,9 +170,11 @@ def test_cpu_column_expect_equals_the_reduced_expect(monkeypatch, x64, on_the_cp
     """The CPU ``expect`` (K gathered columns summed elementwise, in chunks past
     ``CPU_SUCCESSOR_CHUNK``) equals ``sum(prob * values[next_state], -1)`` to rounding, for the
     [S, A, K] layout, a policy's [S, K] chain (``restrict``) and bfloat16 storage, under vmap
-    and grad, with one chunk and with chunks of 7 columns (20 = 7 + 7 + 6); value iteration's
-    compiled scratch holds no [S, A, K] gather."""
-    sparse, _ = sparse_and_dense()
+    and grad, with one chunk and with chunks of 4 columns (K = 10 = 4 + 4 + 2: a loop over
+    whole chunks and a remainder); value iteration's compiled scratch holds no [S, A, K]
+    gather."""
+    # K = 10 successors, not the family's 20: the compile grows with K (a term per column).
+    sparse, _ = sparse_and_dense(successors=10)
     transition = sparse.transition
     values = jnp.asarray(np.random.default_rng(2).normal(size=60))
     batch = jnp.stack([values, -values])
@@ -174,70 +189,29 @@ def test_cpu_column_expect_equals_the_reduced_expect(monkeypatch, x64, on_the_cp
         expected = jnp.sum(prob * v[layout.next_state], axis=-1)
         return expected[..., None] if isinstance(layout, mdp_module.ChosenRows) else expected
 
-    def outputs(expect):
+    def outputs(expect, values, batch):
         grad = jax.grad(lambda v: jnp.sum(jnp.sin(expect(v))))(values)
         return expect(values), grad, jax.vmap(expect)(batch)
 
-    for chunk in (gathers.CPU_SUCCESSOR_CHUNK, 7):
+    def every_layouts_outputs(expect_of):
+        """{name: outputs(expect_of(layout))}, in one program (traced anew at each call)."""
+        return jax.jit(
+            lambda layouts, values, batch: {
+                name: outputs(expect_of(layout), values, batch) for name, layout in layouts.items()
+            }
+        )(layouts, values, batch)
+
+    expected = every_layouts_outputs(lambda layout: functools.partial(reduced, layout))
+    for chunk in (gathers.CPU_SUCCESSOR_CHUNK, 4):
         monkeypatch.setattr(gathers, "CPU_SUCCESSOR_CHUNK", chunk)
-        for name, layout in layouts.items():
-            expected = outputs(lambda v, layout=layout: reduced(layout, v))
-            for got, want in zip(outputs(layout.expect), expected, strict=True):
-                np.testing.assert_allclose(got, want, rtol=0, atol=1e-13, err_msg=name)
+        got = every_layouts_outputs(lambda layout: layout.expect)
+        for name in layouts:
+            for got_output, want in zip(got[name], expected[name], strict=True):
+                np.testing.assert_allclose(got_output, want, rtol=0, atol=1e-13, err_msg=name)
     compiled = _discounted_program(lambda m: jaxmdp.value_iteration(m, tol=1e-9), sparse)
     assert compiled.output_shardings.values.device_set == {on_the_cpu}  # a CPU program
-    gathered_bytes = 60 * 5 * 20 * 8
+    gathered_bytes = 60 * 5 * 10 * 8
     assert compiled.memory_analysis().temp_size_in_bytes < gathered_bytes
-
-
-def test_the_successor_major_backup_equals_the_generic_backup(monkeypatch, x64):
-    """The GPU's sparse optimality backup (a [K, A, S] copy, column sums, an elementwise max)
-    equals ``bellman.optimality_backup`` to rounding, here on whatever backend runs the suite
-    (``SUCCESSOR_MAJOR_BACKENDS`` set to it): terminal states, unavailable actions, bfloat16
-    storage, vmap over MDPs and grad; value iteration
-    through it gives the generic solve's values and policy. On a backend not listed (the CPU
-    by default) the layout offers no operator and the generic backup serves."""
-    next_state, prob, reward, discount = mdpsolver_family(60)
-    terminal = np.zeros(60, bool)
-    terminal[[3, 17]] = True
-    action_mask = np.ones((60, 5), bool)
-    action_mask[::4, 1:3] = False
-    mdp = jaxmdp.MDP.from_sparse(
-        next_state, prob, reward, discount, terminal=terminal, action_mask=action_mask
-    )
-    mdps = {
-        "masked, terminal": mdp,
-        "bfloat16": mdp.replace(transition=mdp.transition.with_probability_dtype(jnp.bfloat16)),
-    }
-    values = jnp.asarray(np.random.default_rng(4).normal(size=60))
-    generic = {
-        name: (
-            bellman.optimality_backup(m, values),
-            jax.grad(lambda v, m=m: jnp.sum(jnp.sin(bellman.optimality_backup(m, v))))(values),
-            jaxmdp.value_iteration(m, tol=1e-9),
-        )
-        for name, m in mdps.items()
-    }
-    monkeypatch.setattr(array_layouts, "SUCCESSOR_MAJOR_BACKENDS", {jax.default_backend()})
-    jax.clear_caches()  # the solvers' programs were traced with the generic backup
-    for name, m in mdps.items():
-        backup = bellman.optimality_operator(m)
-        assert not isinstance(backup, functools.partial), name  # the layout's own
-        want, want_grad, want_solution = generic[name]
-        np.testing.assert_allclose(backup(values), want, rtol=0, atol=1e-13, err_msg=name)
-        grad = jax.grad(lambda v, m=m: jnp.sum(jnp.sin(bellman.optimality_operator(m)(v))))
-        np.testing.assert_allclose(grad(values), want_grad, rtol=0, atol=1e-13)
-        solution = jaxmdp.value_iteration(m, tol=1e-9)
-        assert bool(solution.converged)
-        assert sup(solution.values, want_solution.values) <= 1e-9
-        np.testing.assert_array_equal(solution.policy, want_solution.policy)
-    stacked = jaxmdp.stack([mdp, mdp.replace(reward=-mdp.reward)])
-    batched = jax.vmap(lambda m: bellman.optimality_operator(m)(values))(stacked)
-    monkeypatch.setattr(array_layouts, "SUCCESSOR_MAJOR_BACKENDS", frozenset())
-    assert isinstance(bellman.optimality_operator(mdp), functools.partial)  # the generic
-    np.testing.assert_allclose(
-        batched, jax.vmap(lambda m: bellman.optimality_backup(m, values))(stacked), atol=1e-13
-    )
 
 
 def masked_terminal_sparse_mdps(num_states=60):
@@ -257,7 +231,112 @@ def masked_terminal_sparse_mdps(num_states=60):
     }
 
 
-def test_the_successor_major_backups_give_the_generic_solves(monkeypatch, x64):
+def solve_both(mdp):
+    """(modified policy iteration, value iteration) of ``mdp`` to tol 1e-9."""
+    return jaxmdp.modified_policy_iteration(mdp, tol=1e-9), jaxmdp.value_iteration(mdp, tol=1e-9)
+
+
+def batched_solve(mdp):
+    """Modified policy iteration's (values, policy), to be vmapped over stacked MDPs."""
+    solution = jaxmdp.modified_policy_iteration(mdp, tol=1e-9)
+    return solution.values, solution.policy
+
+
+@pytest.fixture(scope="module")
+def masked_terminal_solves():
+    """The MDPs of :func:`masked_terminal_sparse_mdps` (float64 values) solved through the
+    generic backups and through the successor-major ones (``SUCCESSOR_MAJOR_BACKENDS`` set
+    to the suite's backend, fresh solver programs), for the two tests below: each program
+    compiled once for both.
+
+    Per MDP: ``solve_both`` eagerly, and ``batched_solve`` of the MDP and its negated-reward
+    copy, vmapped over their stack through the successor-major backups and one by one
+    through the generic ones (the eager program again: a vmapped loop stops each member
+    where its own loop stops, so each member's result is its own solve's). Also the type of
+    every backups the successor-major solves prepared (eager; vmapped, holding tracers).
+
+    Returns:
+      (mdps, stacked, generic, successor_major): generic[name] = (eager, batched) and
+      successor_major[name] = (eager, batched, eager_backup_types, batched_backup_types),
+      where batched = (values [2, S], policy [2, S]).
+    """
+    with enable_x64(), pytest.MonkeyPatch.context() as patch:
+        mdps = masked_terminal_sparse_mdps()
+        members = {name: [m, m.replace(reward=-m.reward)] for name, m in mdps.items()}
+        stacked = {name: jaxmdp.stack(pair) for name, pair in members.items()}
+        generic = {
+            name: (
+                solve_both(m),
+                tuple(map(np.stack, zip(*map(batched_solve, members[name]), strict=True))),
+            )
+            for name, m in mdps.items()
+        }
+        made = []
+        prepare = array_layouts.SparseTransition.solver_backups
+
+        def spy(self, *args):
+            backups = prepare(self, *args)
+            made.append(type(backups))
+            return backups
+
+        patch.setattr(array_layouts.SparseTransition, "solver_backups", spy)
+        patch.setattr(array_layouts, "SUCCESSOR_MAJOR_BACKENDS", {jax.default_backend()})
+        fresh_solver_programs(patch)  # the library's were traced with the generic backups
+        successor_major = {}
+        for name, m in mdps.items():
+            eager = solve_both(m)
+            eager_backups = made[:]
+            made.clear()
+            batched = jax.vmap(batched_solve)(stacked[name])
+            successor_major[name] = (eager, batched, eager_backups, made[:])
+            made.clear()
+    return mdps, stacked, generic, successor_major
+
+
+def test_the_successor_major_backup_equals_the_generic_backup(
+    monkeypatch, x64, masked_terminal_solves
+):
+    """The GPU's sparse optimality backup (a [K, A, S] copy, column sums, an elementwise max)
+    equals ``bellman.optimality_backup`` to rounding, here on whatever backend runs the suite
+    (``SUCCESSOR_MAJOR_BACKENDS`` set to it): terminal states, unavailable actions, bfloat16
+    storage, vmap over MDPs and grad; value iteration
+    through it gives the generic solve's values and policy. On a backend not listed (the CPU
+    by default) the layout offers no operator and the generic backup serves."""
+    mdps, stacked, generic_solves, successor_major_solves = masked_terminal_solves
+    mdp = mdps["masked, terminal"]
+    values = jnp.asarray(np.random.default_rng(4).normal(size=60))
+    generic = {
+        name: (
+            bellman.optimality_backup(m, values),
+            jax.grad(lambda v, m=m: jnp.sum(jnp.sin(bellman.optimality_backup(m, v))))(values),
+        )
+        for name, m in mdps.items()
+    }
+    monkeypatch.setattr(array_layouts, "SUCCESSOR_MAJOR_BACKENDS", {jax.default_backend()})
+    for name, m in mdps.items():
+        backup = bellman.optimality_operator(m)
+        assert not isinstance(backup, functools.partial), name  # the layout's own
+        want, want_grad = generic[name]
+        np.testing.assert_allclose(backup(values), want, rtol=0, atol=1e-13, err_msg=name)
+        grad = jax.grad(lambda v, m=m: jnp.sum(jnp.sin(bellman.optimality_operator(m)(v))))
+        np.testing.assert_allclose(grad(values), want_grad, rtol=0, atol=1e-13)
+        _, solution = successor_major_solves[name][0]  # (MPI, value iteration) through it
+        _, want_solution = generic_solves[name][0]
+        assert bool(solution.converged)
+        assert sup(solution.values, want_solution.values) <= 1e-9
+        np.testing.assert_array_equal(solution.policy, want_solution.policy)
+    pair = stacked["masked, terminal"]  # the MDP and its negated-reward copy
+    batched = jax.vmap(lambda m: bellman.optimality_operator(m)(values))(pair)
+    monkeypatch.setattr(array_layouts, "SUCCESSOR_MAJOR_BACKENDS", frozenset())
+    assert isinstance(bellman.optimality_operator(mdp), functools.partial)  # the generic
+    np.testing.assert_allclose(
+        batched, jax.vmap(lambda m: bellman.optimality_backup(m, values))(pair), atol=1e-13
+    )
+
+
+def test_the_successor_major_backups_give_the_generic_solves(
+    monkeypatch, x64, masked_terminal_solves
+):
     """Modified policy iteration through the GPU's successor-major backups (a greedy step over
     the [K, A, S] copy, evaluation sweeps over [K, S] policy columns), here on whatever backend
     runs the suite (``SUCCESSOR_MAJOR_BACKENDS`` set to it), gives the generic solve's values
@@ -265,30 +344,10 @@ def test_the_successor_major_backups_give_the_generic_solves(monkeypatch, x64):
     storage, eagerly and under vmap; value iteration's final q-values and greedy policy (read
     from the same backups) are the generic ones too. The backups themselves equal the generic
     q-values, greedy step and chain to rounding."""
-    mdps = masked_terminal_sparse_mdps()
+    mdps, stacked, generic, successor_major = masked_terminal_solves
     values = jnp.asarray(np.random.default_rng(5).normal(size=60))
     actions = (jnp.arange(60) * 3) % 5
-    stacked = {name: jaxmdp.stack([m, m.replace(reward=-m.reward)]) for name, m in mdps.items()}
-
-    def solve_both(m):
-        return jaxmdp.modified_policy_iteration(m, tol=1e-9), jaxmdp.value_iteration(m, tol=1e-9)
-
-    def batched(m):
-        solution = jaxmdp.modified_policy_iteration(m, tol=1e-9)
-        return solution.values, solution.policy
-
-    generic = {name: solve_both(m) for name, m in mdps.items()}
-    generic_batch = {name: jax.vmap(batched)(m) for name, m in stacked.items()}
-    made = []
-    prepare = array_layouts.SparseTransition.solver_backups
-
-    def spy(self, *args):
-        made.append(prepare(self, *args))
-        return made[-1]
-
-    monkeypatch.setattr(array_layouts.SparseTransition, "solver_backups", spy)
     monkeypatch.setattr(array_layouts, "SUCCESSOR_MAJOR_BACKENDS", {jax.default_backend()})
-    jax.clear_caches()  # the solvers' programs were traced with the generic backups
     for name, m in mdps.items():
         backups = bellman.solver_backups(m)
         assert isinstance(backups, array_layouts.SuccessorMajorBackups), name
@@ -302,22 +361,20 @@ def test_the_successor_major_backups_give_the_generic_solves(monkeypatch, x64):
         np.testing.assert_allclose(
             chain.expect(values), m.transition.restrict(actions).expect(values), atol=1e-13
         )
-        made.clear()
-        solutions = solve_both(m)
-        assert made and all(isinstance(b, array_layouts.SuccessorMajorBackups) for b in made)
-        for got, want in zip(solutions, generic[name], strict=True):
+        solutions, (batch_values, batch_policy), kinds, batch_kinds = successor_major[name]
+        generic_solutions, generic_batch = generic[name]
+        assert kinds and all(kind is array_layouts.SuccessorMajorBackups for kind in kinds)
+        for got, want in zip(solutions, generic_solutions, strict=True):
             assert bool(got.converged), name
             assert sup(got.values, want.values) <= 1e-9, name
             np.testing.assert_allclose(got.q_values, want.q_values, rtol=0, atol=1e-9)
             np.testing.assert_array_equal(got.policy, want.policy)
-        made.clear()
-        batch_values, batch_policy = jax.vmap(batched)(stacked[name])
         # traced: the forms of every platform are traced (solvers._where_lowered), this
         # backend's program keeps the successor-major one
-        assert any(isinstance(b, array_layouts.SuccessorMajorBackups) for b in made)
+        assert array_layouts.SuccessorMajorBackups in batch_kinds
         assert stacked[name].transition.prob.dtype == m.transition.prob.dtype  # bfloat16 kept
-        assert sup(batch_values, generic_batch[name][0]) <= 1e-9, name
-        np.testing.assert_array_equal(batch_policy, generic_batch[name][1])
+        assert sup(batch_values, generic_batch[0]) <= 1e-9, name
+        np.testing.assert_array_equal(batch_policy, generic_batch[1])
 
 
 def test_the_successor_major_greedy_step_breaks_ties_as_masked_argmax(monkeypatch, x64):
@@ -356,7 +413,7 @@ def test_a_solver_picks_the_backups_for_where_its_loop_runs(monkeypatch, solver,
     program lowered for a GPU keeps the successor-major one, that lowered for the CPU the
     other (``jax.lax.platform_dependent``): a CPU program holds no [K, A, S] copy. The MDP's
     arrays are on the CPU (``on_the_cpu``)."""
-    mdp, _ = sparse_and_dense()
+    mdp, _ = sparse_and_dense(successors=4)  # 4 successors: the compile grows with K
     solve = getattr(jaxmdp, solver)
     seen = []
     prepare = array_layouts.SparseTransition.solver_backups
@@ -369,11 +426,11 @@ def test_a_solver_picks_the_backups_for_where_its_loop_runs(monkeypatch, solver,
     monkeypatch.setattr(array_layouts.SparseTransition, "solver_backups", spy)
     with monkeypatch.context() as patched:
         patched.setattr(jax, "default_backend", lambda: "gpu")
-        jax.clear_caches()
+        fresh_solver_programs(patched)  # traced anew: the spy sees the backups prepared
         solve(mdp, tol=1e-3)
     assert seen and set(seen) == {("cpu", "NoneType")}
     seen.clear()
-    jax.clear_caches()
+    fresh_solver_programs(monkeypatch)
     traced = jax.jit(lambda m: solve(m, tol=1e-3).values).trace(mdp)
     assert set(seen) == {("gpu", "SuccessorMajorBackups"), ("cpu", "NoneType")}
 
@@ -411,10 +468,13 @@ def test_policy_iteration_on_a_hundred_thousand_state_sparse_mdp_takes_seconds(x
     """Issue 13: no dense S x S system; BiCGSTAB evaluation on the matrix-free operator."""
     next_state, prob, reward, discount = mdpsolver_family(100_000, num_actions=2, successors=3)
     mdp = jaxmdp.MDP.from_sparse(next_state, prob, reward, discount)
-    solve = jax.jit(lambda m: jaxmdp.policy_iteration(m, tol=1e-8))
-    compiled = solve.lower(mdp).compile()  # compile time apart: the suite's load varies
+    # Compiled apart (the suite's load varies) as an eager call compiles it, the discount a
+    # constant: a traced one would also compile the discount-1 certificate, which never runs
+    # here (about three times the compile).
+    compiled = _discounted_program(lambda m: jaxmdp.policy_iteration(m, tol=1e-8), mdp)
+    arrays = mdp.replace(discount=None)
     start = time.perf_counter()
-    pi = compiled(mdp)
+    pi = compiled(arrays)
     pi.values.block_until_ready()
     elapsed = time.perf_counter() - start
     # 0.58 s measured on 2 idle cores (the H100 host, taskset -c 0,1); this CPU is shared.
@@ -457,7 +517,7 @@ def test_progress_every_reports_sweeps_of_a_long_solve(monkeypatch):
         return made[-1]
 
     monkeypatch.setattr(jaxmdp.progress, "TqdmReporter", reporter)
-    sparse, _ = sparse_and_dense(20)
+    sparse, _ = sparse_and_dense(20, successors=4)  # 4 successors: the compile grows with K
     solution = jaxmdp.value_iteration(sparse, tol=1e-6, num_iterations=None, progress_every=3)
     jax.effects_barrier()
     iterations = int(solution.iterations)
@@ -489,7 +549,7 @@ def test_the_memory_check_counts_the_successor_major_copy(monkeypatch, solver, o
     """With room for the solve but not for the GPU's successor-major copy, an eager solve of
     a GPU MDP (``_platform_of`` reading "gpu") fails before allocating, naming the solver, and
     the same solve of the CPU MDP (its arrays on the CPU: ``on_the_cpu``) runs."""
-    sparse, _ = sparse_and_dense()
+    sparse, _ = sparse_and_dense(successors=4)  # 4 successors: the compile grows with K
     solve = getattr(jaxmdp, solver)
     copy = sparse.transition.prob.nbytes + sparse.transition.next_state.nbytes
     room = placement.working_bytes(sparse, operator_platform="cpu") + copy // 2

@@ -26,7 +26,8 @@ bytes are the contraction's operands and result read or written once.
 Usage: python bench/bench_pomdp.py [--quick] [--problems Tiger Hallway ...] [--no-throughput]
 [--no-exact] [--expansion gap|spread] (--quick: fewer sweeps and episodes, without
 RockSample(7, 8) and the exact value, a small throughput size; --no-exact: without Tiger's
-exact value, which numpy computes on the host CPU in about a minute). The CPU rows in
+exact value, which numpy computes on the host CPU in about a minute). On a GPU, Tag and
+RockSample(7, 8) run at GPU_SIZES (more beliefs and sweeps). The CPU rows in
 bench/RESULTS.md: --problems Tiger Hallway "RockSample(4,4)".
 Writes bench/results/pomdp-<device>.json (pomdp-quick-... with --quick, pomdp-spread-...
 with --expansion spread) after every row, so a run cut short keeps the rows it finished
@@ -86,6 +87,10 @@ PROBLEMS = {
     "RockSample(5,5)": (lambda: rock_sample(5, 5), (256, 60, 10**4), (16, 5, 100)),
     "RockSample(7,8)": (lambda: rock_sample(7, 8), (128, 40, 2000), None),
 }
+
+# The larger problems' (max_beliefs, sweeps, episodes) on a GPU, where sweeps are cheap
+# enough for more beliefs and sweeps than the CPU's (each row records its sizes).
+GPU_SIZES = {"Tag": (1024, 200, 10**4), "RockSample(7,8)": (512, 80, 2000)}
 
 # problem: [(solver, reward, seconds, hardware, source)], a value only with the source it
 # was read in (paper, table, and where it was read). None found: see SEARCHED.
@@ -203,6 +208,8 @@ def solve_and_time(fn, *args, repeats: int, warmup: int):
 def row(name: str, quick: bool, with_exact: bool, expansion: str = "gap") -> dict:
     build, full, quick_sizes = PROBLEMS[name]
     pomdp = build()
+    if not quick and jax.devices()[0].platform == "gpu":
+        full = GPU_SIZES.get(name, full)
     max_beliefs, sweeps, episodes = quick_sizes if quick else full
     small = pomdp.num_states <= 128
     repeats, warmup = (3, 1) if small or quick else (1, 0)

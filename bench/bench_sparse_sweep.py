@@ -24,6 +24,8 @@ reported apart):
   summed, and the library's [K, S] chain of the successor-major copy
   (``SuccessorMajorBackups.restrict``, what a GPU solve of modified policy iteration sweeps;
   built here for the platform "gpu" whatever the device, so the row runs anywhere);
+- the sweep a GPU solve of value iteration runs (``SuccessorMajorBackups.optimality_backup``
+  over the prepared copy, with the stopping statistic), built for "gpu" likewise;
 - the parts of a GPU solve outside its sweeps: the preparation (the successor-major copy,
   ``SparseTransition.solver_backups``) and one greedy step over it (``greedy_backup``,
   what modified policy iteration's improvement and both solvers' final policy run), built
@@ -134,6 +136,10 @@ def measure(
         new = bellman.optimality_backup(mdp, values)
         return new, jnp.max(jnp.abs(new - values))
 
+    def prepared_sweep(backups, values):
+        new = backups.optimality_backup(values)
+        return new, jnp.max(jnp.abs(new - values))
+
     to_first = jax.jit(lambda x: jnp.transpose(x, (2, 1, 0)))  # [S, A, K] -> [K, A, S]
     sorted_next, sorted_prob = jax.jit(sorted_successors)(next_state, prob)
     first = (to_first(prob), to_first(next_state), reward.T)
@@ -198,6 +204,11 @@ def measure(
                 prepared,
                 (mdp,),
                 16 * pairs,  # read once, written once
+            ),
+            "prepared sweep, [K, A, S] (library SuccessorMajorBackups.optimality_backup)": (
+                prepared_sweep,
+                (backups, values),
+                8 * pairs,
             ),
             "greedy step, [K, A, S] (library SuccessorMajorBackups.greedy_backup)": (
                 lambda b, v: b.greedy_backup(v),

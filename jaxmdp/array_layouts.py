@@ -436,9 +436,16 @@ class SuccessorMajorBackups:
 
     def _available_q_rows(self, values: jax.Array) -> jax.Array:
         """values [S] -> [A, S]: Q(s, a) where a is available (0 on terminal states), -inf
-        where it is not: the input of :func:`jaxmdp.bellman.masked_max`, action-major."""
+        where it is not: the input of :func:`jaxmdp.bellman.masked_max`, action-major.
+
+        The rows are materialised (an optimisation barrier) before the maximum over actions
+        reads them: without it XLA fuses the gathers of several actions into one kernel of
+        sliced outputs, which on a GPU runs slower per sweep than the gathers of one
+        [A, S] fusion (bench/bench_sparse_sweep.py's library rows). The values are the same.
+        """
         expected = self.expect_per_action(jnp.where(self.terminal, 0.0, values))
-        return self.available_reward + self.discount * jnp.where(self.terminal, 0.0, expected)
+        q = self.available_reward + self.discount * jnp.where(self.terminal, 0.0, expected)
+        return jax.lax.optimization_barrier(q)
 
     def q_values(self, values: jax.Array) -> jax.Array:
         """values [S] -> [S, A]: Q(s, a) = R(s, a) + gamma E[V(s') | s, a] with V = 0 on

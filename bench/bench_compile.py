@@ -8,10 +8,11 @@ every round), timed there with ``time.perf_counter`` (wall) and ``time.process_t
 process's CPU time, which another process on the same cores does not inflate) around the one
 call, the result blocked on:
 
-- ``import jaxmdp``: the package import after ``import jax`` (timed apart, before it; the
-  ``with jax`` column is the two together). The package imports its modules when first
-  used; ``modules`` is the import of ``jaxmdp.solvers``, ``jaxmdp.td`` and ``jaxmdp.envs``
-  after it, which the first solve or learner pays.
+- ``import jaxmdp (with jax)``: ``import jax`` then ``import jaxmdp``, timed apart and the
+  row's seconds their sum (what ``import jaxmdp`` costs in a fresh process; ``jaxmdp after
+  jax`` is the package alone). The package imports its modules when first used;
+  ``modules`` is the import of ``jaxmdp.solvers``, ``jaxmdp.td`` and ``jaxmdp.envs`` after
+  it, which the first solve or learner pays.
 - ``first value_iteration, S = 3`` / ``S = 1000``: ``jaxmdp.value_iteration(mdp)`` on a
   random dense MDP (numpy seed 0, 2 actions, discount 0.9, the default tolerance) built
   before the timed call. Its anchor, in its own fresh process, is the loop a user would
@@ -188,7 +189,7 @@ NOTE_KEYS = (
     ("hlo_instructions", "HLO instructions"),
     ("fusions", "fusions"),
     ("jax_import_s", "jax import"),
-    ("with_jax_s", "with jax"),
+    ("package_s", "jaxmdp after jax"),
     ("modules_s", "modules"),
     ("anchor_s", "hand-written loop"),
     ("anchor_cpu_s", "its cpu"),
@@ -215,10 +216,11 @@ def main() -> None:
 
     rows = [
         {
-            "name": "import jaxmdp",
+            "name": "import jaxmdp (with jax)",
             **imported,
+            "seconds": imported["jax_import_s"] + imported["seconds"],
+            "package_s": imported["seconds"],
             "target_s": 1.5,
-            "with_jax_s": imported["jax_import_s"] + imported["seconds"],
         }
     ]
     for n in (3, 1000):

@@ -24,10 +24,11 @@ here; the roofline is min(rate / flops per unit, bandwidth / bytes per unit), wh
 bytes are the contraction's operands and result read or written once.
 
 Usage: python bench/bench_pomdp.py [--quick] [--problems Tiger Hallway ...] [--no-throughput]
-[--no-exact] [--expansion gap|spread] (--quick: fewer sweeps and episodes, without
-RockSample(7, 8) and the exact value, a small throughput size; --no-exact: without Tiger's
-exact value, which numpy computes on the host CPU in about a minute). On a GPU, Tag and
-RockSample(7, 8) run at GPU_SIZES (more beliefs and sweeps). The CPU rows in
+[--no-exact] [--expansion gap|spread] [--upper-every N ...] (--quick: fewer sweeps and
+episodes, without RockSample(7, 8) and the exact value, a small throughput size; --no-exact:
+without Tiger's exact value, which numpy computes on the host CPU in about a minute;
+--upper-every: a row per problem and period of pbvi's set-wide upper sweeps, default 1).
+On a GPU, Tag and RockSample(7, 8) run at GPU_SIZES (more beliefs and sweeps). The CPU rows in
 bench/RESULTS.md: --problems Tiger Hallway "RockSample(4,4)".
 Writes bench/results/pomdp-<device>.json (pomdp-quick-... with --quick, pomdp-spread-...
 with --expansion spread) after every row, so a run cut short keeps the rows it finished
@@ -205,7 +206,9 @@ def solve_and_time(fn, *args, repeats: int, warmup: int):
     return result, {"compile_s": compile_s, "seconds": times[len(times) // 2]}
 
 
-def row(name: str, quick: bool, with_exact: bool, expansion: str = "gap") -> dict:
+def row(
+    name: str, quick: bool, with_exact: bool, expansion: str = "gap", upper_every: int = 1
+) -> dict:
     build, full, quick_sizes = PROBLEMS[name]
     pomdp = build()
     if not quick and jax.devices()[0].platform == "gpu":
@@ -223,6 +226,7 @@ def row(name: str, quick: bool, with_exact: bool, expansion: str = "gap") -> dic
             max_iterations=sweeps,
             expansion=expansion,
             corner_every=corner_every,
+            upper_every=upper_every,
         )
 
     solution, timing = solve_and_time(solve, pomdp, repeats=repeats, warmup=warmup)
@@ -264,6 +268,7 @@ def row(name: str, quick: bool, with_exact: bool, expansion: str = "gap") -> dic
         "observations": pomdp.num_observations,
         "max_beliefs": max_beliefs,
         "expansion": expansion,
+        "upper_every": upper_every,
         "beliefs": count,
         "vectors": int(jnp.sum(solution.mask)),
         "controller_nodes": int(jnp.sum(solution.policy.mask)),
@@ -403,6 +408,7 @@ def problems_table(rows: list[dict]) -> str:
         "solve s",
         "sweeps",
         "beliefs",
+        "upper every",
         "published",
     ]
     return markdown_table(
@@ -421,6 +427,7 @@ def problems_table(rows: list[dict]) -> str:
                 f"{r['solve_s']:.2f}",
                 r["sweeps"],
                 r["beliefs"],
+                r.get("upper_every", 1),
                 r["published"],
             ]
             for r in rows
@@ -533,6 +540,13 @@ def main() -> None:
         choices=["gap", "spread"],
         help="how PBVI grows its belief set (default gap: HSVI's trials; spread: PBVI's)",
     )
+    parser.add_argument(
+        "--upper-every",
+        type=int,
+        nargs="*",
+        default=[1],
+        help="the set-wide upper sweeps' periods, a row each (pbvi's upper_every; 0: never)",
+    )
     args = parser.parse_args()
     names = args.problems
     if args.quick:
@@ -544,11 +558,12 @@ def main() -> None:
         throughput = throughput_row(args.quick)
         print(throughput, flush=True)
     rows: list[dict] = []
-    for index, name in enumerate(names):
+    runs = [(name, every) for name in names for every in args.upper_every]
+    for index, (name, every) in enumerate(runs):
         with_exact = not (args.quick or args.no_exact)
-        rows.append(row(name, args.quick, with_exact, args.expansion))
+        rows.append(row(name, args.quick, with_exact, args.expansion, every))
         print(rows[-1], flush=True)
-        complete = index == len(names) - 1
+        complete = index == len(runs) - 1
         extra = {"throughput": throughput, "complete": complete, "searched": SEARCHED}
         path = write_result(suite, rows, markdown(rows, throughput, complete), extra)
     print(markdown(rows, throughput, True))

@@ -1070,6 +1070,7 @@ _SWEEPS = {"pbvi": _sweep_pbvi, "perseus": _sweep_perseus}
         "max_iterations",
         "sweeps_per_expansion",
         "corner_every",
+        "upper_every",
         "chunk",
         "bound_iterations",
         "plan_memory",
@@ -1089,6 +1090,7 @@ def _point_based(
     max_iterations: int,
     sweeps_per_expansion: int,
     corner_every: int,
+    upper_every: int,
     chunk: int,
     bound_iterations: int,
     plan_memory: int,
@@ -1169,8 +1171,18 @@ def _point_based(
         backup_upper = functools.partial(
             _upper_backup, pomdp, chains, beliefs, upper_values, belief_mask, corners
         )
-        upper_new = jax.lax.map(backup_upper, beliefs, batch_size=upper_chunk)
-        upper_values = jnp.where(belief_mask, jnp.minimum(upper_values, upper_new), upper_values)
+        if upper_every:
+            upper_values = jax.lax.cond(
+                (iteration + 1) % upper_every == 0,
+                lambda: jnp.where(
+                    belief_mask,
+                    jnp.minimum(
+                        upper_values, jax.lax.map(backup_upper, beliefs, batch_size=upper_chunk)
+                    ),
+                    upper_values,
+                ),
+                lambda: upper_values,
+            )
         if corner_every:
             due = (iteration + 1) % corner_every == 0
             corners = jax.lax.cond(
@@ -1261,6 +1273,16 @@ def _point_based(
     )
 
 
+def _check_period(name: str, value: Any) -> int:
+    """A sweep period: 0 (never) or a positive integer (not a bool, not a float)."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value == 0:
+        return 0
+    try:
+        return arguments.check_positive_int(name, value)
+    except ValueError:
+        raise ValueError(f"{name} is {value!r}, expected 0 (never) or a positive integer") from None
+
+
 def _point_based_solver(method: str):
     def solve(
         pomdp: POMDP,
@@ -1274,6 +1296,7 @@ def _point_based_solver(method: str):
         max_depth: int = MAX_DEPTH,
         target_fraction: float = TARGET_FRACTION,
         corner_every: int = 1,
+        upper_every: int = 1,
         chunk: int | None = None,
         key: jax.Array | None = None,
         bound_iterations: int = 10_000,
@@ -1299,8 +1322,8 @@ def _point_based_solver(method: str):
                 f"plan_memory is {plan_memory}, expected an integer >= 2 (the controller's "
                 "pool holds the vectors and the next sweep's: 2 max_beliefs at least)"
             )
-        if int(corner_every) < 0:
-            raise ValueError(f"corner_every is {corner_every}, expected an integer >= 0")
+        corner_every = _check_period("corner_every", corner_every)
+        upper_every = _check_period("upper_every", upper_every)
         if chunk is None:
             # Beliefs backed up at once: about BATCH_ENTRIES [A, O, S'] successor weights.
             per_belief = pomdp.num_actions * pomdp.num_observations * pomdp.num_states
@@ -1316,7 +1339,8 @@ def _point_based_solver(method: str):
             max_beliefs=int(max_beliefs),
             max_iterations=int(max_iterations),
             sweeps_per_expansion=int(sweeps_per_expansion),
-            corner_every=int(corner_every),
+            corner_every=corner_every,
+            upper_every=upper_every,
             chunk=int(chunk),
             bound_iterations=int(bound_iterations),
             plan_memory=int(plan_memory),
@@ -1353,6 +1377,10 @@ _ARGS_DOC = """
         positive. In (0, 1).
       corner_every: back up the upper bound at the S corners too, every this many sweeps
         (0: never; each costs S more upper backups).
+      upper_every: back up the upper bound at every belief of the set, every this many
+        sweeps (0: never, as in HSVI, where only the trials' paths are backed up). Each
+        costs ``max_beliefs`` upper backups, elementwise sawtooth minimums that can cost more
+        than the sweep's lower backups. The bounds hold whatever the period.
       chunk: beliefs backed up in one vectorised batch (default: about ``BATCH_ENTRIES``
         successor weights at once); the sawtooth's backups, whose intermediates are K times
         larger ([A O, K, S] a belief), take at most ``BATCH_ENTRIES / (A O K S)`` at once.

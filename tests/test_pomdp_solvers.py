@@ -356,6 +356,26 @@ def test_gap_driven_trials_tighten_the_upper_bound_where_pbvi_s_expansion_left_i
     assert max(float(spread.lower), float(gap.lower)) <= min(float(spread.upper), float(gap.upper))
 
 
+@pytest.mark.parametrize("upper_every", [0, 3])
+def test_the_bounds_hold_whatever_the_upper_sweeps_period(upper_every, tiger_exact):
+    solution = pbvi(tiger(), tol=1e-4, max_beliefs=64, upper_every=upper_every)
+    slack = 1e-4  # float32 rounding of values near 20
+    assert float(solution.lower) <= tiger_exact.initial + tiger_exact.error_bound + slack
+    assert float(solution.upper) >= tiger_exact.initial - slack
+
+
+def test_without_upper_sweeps_or_trials_the_upper_bound_stays_at_the_corners():
+    # PBVI's expansion runs no trials, so with upper_every=0 (and no corner backups) nothing
+    # backs the upper bound up: it stays the corners' interpolation b_0 . c. The set-wide
+    # sweep (upper_every=1) tightens it.
+    options = dict(tol=1e-4, max_beliefs=16, max_iterations=20, expansion="spread")
+    never = pbvi(tiger(), upper_every=0, corner_every=0, **options)
+    corners = float(jnp.dot(tiger().initial_belief, never.corner_values))
+    np.testing.assert_allclose(float(never.upper), corners, rtol=1e-6)
+    every = pbvi(tiger(), upper_every=1, corner_every=0, **options)
+    assert float(every.upper) < corners - 1.0
+
+
 def test_every_belief_of_the_set_is_a_distribution(small_rock_sample):
     # Seed 36 once grew a zero row: the expansion took a candidate for a slot filled during
     # the same expansion, the successor of an empty (all-zero) belief. Any expansion into a
@@ -459,6 +479,11 @@ def test_bad_inputs_name_the_argument_and_the_rule(make, message):
         perseus(tiger(), target_fraction=1.0)
     with pytest.raises(ValueError, match="descents is 0, expected a positive"):
         pbvi(tiger(), descents=0)
+    for period in (-1, 2.5, True):
+        with pytest.raises(ValueError, match=r"upper_every is .*, expected 0 \(never\) or a"):
+            pbvi(tiger(), upper_every=period)
+    with pytest.raises(ValueError, match=r"corner_every is -1, expected 0 \(never\) or a"):
+        perseus(tiger(), corner_every=-1)
 
 
 def lowered_solve(solver, pomdp: POMDP, **options):

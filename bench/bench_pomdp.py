@@ -8,7 +8,8 @@ limits measured in the same run and against a numpy implementation of the same b
 Problems: Tiger, Hallway, Hallway2 and Tag (SARSOP's example files, tests/data/pomdp/;
 TagAvoid.pomdp is Tag, read in the sparse layout: at most 5 successors a pair) and
 RockSample(4, 4), (5, 5), (7, 8) (jaxmdp.pomdp.rock_sample, the published rock layouts; its
-sources are beside jaxmdp.pomdp.ROCK_SAMPLE_LAYOUTS). Tiger's exact value
+sources are beside jaxmdp.pomdp.ROCK_SAMPLE_LAYOUTS; (4, 4) with its generator's sensor,
+efficiency exp(-d), see PROBLEMS). Tiger's exact value
 (jaxmdp.pomdp_solvers.exact_value_iteration, the numpy oracle) is in its row.
 
 Published values (SARSOP, Kurniawati, Hsu & Lee 2008; HSVI2, Smith & Simmons 2005; Perseus,
@@ -38,6 +39,7 @@ with --expansion spread) after every row, so a run cut short keeps the rows it f
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -84,7 +86,15 @@ PROBLEMS = {
         (256, 60, 10**4),
         (16, 5, 100),
     ),
-    "RockSample(4,4)": (lambda: rock_sample(4, 4), (256, 100, 10**4), (32, 10, 200)),
+    # The sensor of Smith's own generator of this instance, in zmdp, the HSVI authors' code
+    # (github.com/trey0/zmdp src/pomdpModels/gen_RockSample_4_4 at 112d06d: efficiency
+    # exp(-d), a half efficiency distance of ln 2); the larger instances keep 20, as in
+    # SARSOP's RockSample_7_8 file and DESPOT.
+    "RockSample(4,4)": (
+        lambda: rock_sample(4, 4, half_efficiency_distance=math.log(2)),
+        (256, 100, 10**4),
+        (32, 10, 200),
+    ),
     "RockSample(5,5)": (lambda: rock_sample(5, 5), (256, 60, 10**4), (16, 5, 100)),
     "RockSample(7,8)": (lambda: rock_sample(7, 8), (128, 40, 2000), None),
 }

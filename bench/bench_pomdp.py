@@ -30,7 +30,7 @@ episodes, without RockSample(7, 8) and the exact value, a small throughput size;
 without Tiger's exact value, which numpy computes on the host CPU in about a minute;
 --upper-every: a row per problem and period of pbvi's set-wide upper sweeps, default 1).
 On a GPU, Tag and RockSample(7, 8) run at GPU_SIZES (more beliefs and sweeps). The CPU rows in
-bench/RESULTS.md: --problems Tiger Hallway "RockSample(4,4)".
+bench/RESULTS.md: --problems Tiger Hallway Hallway2 "RockSample(4,4)" "RockSample(5,5)" Tag.
 Writes bench/results/pomdp-<device>.json (pomdp-quick-... with --quick, pomdp-spread-...
 with --expansion spread) after every row, so a run cut short keeps the rows it finished
 (``complete`` false).

@@ -441,7 +441,7 @@ class SuccessorMajorBackups:
         The rows are materialised (an optimisation barrier) before the maximum over actions
         reads them: without it XLA fuses the gathers of several actions into one kernel of
         sliced outputs, which on a GPU runs slower per sweep than the gathers of one
-        [A, S] fusion (bench/bench_sparse_sweep.py's library rows). The values are the same.
+        [A, S] fusion (bench/bench_sparse_sweep.py's prepared-sweep row). The values are the same.
         """
         expected = self.expect_per_action(jnp.where(self.terminal, 0.0, values))
         q = self.available_reward + self.discount * jnp.where(self.terminal, 0.0, expected)

@@ -518,11 +518,11 @@ def test_an_eager_default_call_that_cannot_certify_warns_once():
     with pytest.warns(RuntimeWarning) as record:
         solution = jaxmdp.value_iteration(constant_mdp(reward=1000.0, discount=0.99))
     assert not bool(solution.converged)
-    # Only the certificate's warnings count (a backend may warn of other things on a first
-    # call); a failure lists every warning recorded.
-    certificate = [w for w in record if "cannot certify" in str(w.message)]
-    assert len(certificate) == 1, [f"{w.category.__name__}: {w.message}" for w in record]
-    message = str(certificate[0].message)
+    # Every warning the solver gives (each names it first) counts; a backend's own warnings
+    # on a first call do not. A failure lists every warning recorded.
+    from_solver = [w for w in record if str(w.message).startswith("value_iteration")]
+    assert len(from_solver) == 1, [f"{w.category.__name__}: {w.message}" for w in record]
+    message = str(from_solver[0].message)
     assert "tol=0.001 (the float32 default)" in message
     assert "jax_enable_x64" in message and "pass tol=" in message
     suggested = float(message.split("pass tol=")[1].split()[0])

@@ -34,19 +34,29 @@ beliefs b [S]; an alpha set alpha [K, S] with action [K] and mask [K] (empty slo
 a controller's N nodes.
 Terminal states are absorbing with value 0 (the MDP's rule); the POMDP solvers need every
 action available in every state, since the agent does not see the state.
+
+Rounding: every bound holds in the dtype's arithmetic, not only in exact arithmetic. A
+computed sum of n nonzero products is within n u sum |terms| of the exact one in any order
+of the additions (u = eps / 2; Higham, "Accuracy and Stability of Numerical Algorithms",
+2002, 3.1), so each computed upper backup is raised, and each lower one lowered, by a bound
+of that form on its rounding (:func:`_slack`, :func:`_sawtooth_slack`), with n the nonzero
+terms it can add (a row's successors, a belief's support, the observations). The bounds'
+fixed points move by such a slack over 1 - gamma, which in float32 can exceed a small
+``tol``; :attr:`POMDPSolution.rounding` says how much of the gap at b_0 that accounts for.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import warnings
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmdp import arguments
+from jaxmdp import arguments, solvers
 from jaxmdp.mdp import is_concrete
 from jaxmdp.pomdp import POMDP, belief_update
 from jaxmdp.pytree import pytree_dataclass
@@ -97,6 +107,8 @@ class FiniteStateController:
       successor: [N, O] int32 the next node after each observation (always a node in use).
       mask: [N] bool, the nodes in use.
       error_bound: [] the width of the bracket around the node values.
+      rounding: [N] the part of node n's bracket that float rounding accounts for, each
+        way (the evaluation's rounding, carried along the node's links).
       iterations: [] int32 sweeps of the evaluation.
     """
 
@@ -105,13 +117,16 @@ class FiniteStateController:
     successor: jax.Array
     mask: jax.Array
     error_bound: jax.Array
+    rounding: jax.Array
     iterations: jax.Array
 
     def values(self, belief: jax.Array) -> jax.Array:
-        """[] max over used n of belief . node_values[n] (belief [S]): a lower bound on the
-        value of running the controller from its best node for ``belief`` (and so on V*)."""
+        """[] max over used n of belief . node_values[n] (belief [S]), lowered by the
+        products' rounding: a lower bound on the value of running the controller from its
+        best node for ``belief`` (and so on V*)."""
         scores = jnp.matmul(self.node_values, belief, precision=HIGHEST)
-        return jnp.max(jnp.where(self.mask, scores, -jnp.inf))
+        best = jnp.max(jnp.where(self.mask, scores, -jnp.inf))
+        return best - _dot_slack(belief, self.node_values, self.mask)
 
     def start(self, belief: jax.Array) -> jax.Array:
         """[] int32 the node to start at from ``belief [S]``: the one whose value is highest."""
@@ -142,7 +157,9 @@ class Bound:
       iterations: [] int32 sweeps done.
       residual: [] sup-norm change of the last sweep.
       converged: [] bool, gamma / (1 - gamma) residual <= tol (within tol of the bound's
-        fixed point). Every sweep's vectors are a valid bound, converged or not.
+        fixed point). Every sweep's vectors are a valid bound, converged or not,
+        float rounding included (each computed sweep is moved outward by a bound on its
+        rounding), and so is ``initial``.
     """
 
     alpha: jax.Array
@@ -185,6 +202,9 @@ class POMDPSolution:
       upper: [] the sawtooth upper bound at b_0, >= V*(b_0).
       discount, tol: [] as given.
       converged: [] bool, ``upper - lower <= tol``.
+      rounding: [] about how much of ``upper - lower`` float rounding alone accounts for
+        (the slacks of the bounds at b_0, :func:`_slack`; the upper one's over 1 - gamma, as
+        if every belief's were b_0's); a ``tol`` below it cannot be certified in this dtype.
       backups: [] int32 point-based backups of the lower bound (one per belief per sweep).
       expansions: [] int32 sweeps whose expansion wrote a row of the set (a new belief, or
         with ``expansion="gap"`` one replacing an old belief in a full set).
@@ -205,6 +225,7 @@ class POMDPSolution:
     discount: jax.Array
     tol: jax.Array
     converged: jax.Array
+    rounding: jax.Array
     backups: jax.Array
     expansions: jax.Array
     iterations: jax.Array
@@ -254,6 +275,39 @@ def _check_pomdp(pomdp: POMDP, tol: Any = None) -> None:
         raise ValueError(f"tol is {float(tol):g}, expected > 0")
 
 
+# -- rounding ----------------------------------------------------------------------------
+def _unit(dtype) -> jax.Array:
+    """[] u = eps / 2, the unit roundoff of ``dtype``."""
+    return jnp.asarray(jnp.finfo(dtype).eps / 2, dtype)
+
+
+def _nonzeros(array: jax.Array, axis=-1) -> jax.Array:
+    """The nonzero entries of ``array`` along ``axis``, counted in its dtype."""
+    return jnp.sum(array != 0, axis=axis).astype(array.dtype)
+
+
+def _slack(pomdp: POMDP, terms, largest: jax.Array, reward=None) -> jax.Array:
+    """A bound on the rounding of one computed backup R(s, a) + gamma sum_s' P(s' | s, a)
+    f(s'), where f(s') is itself a sum of ``terms`` products of probabilities and values at
+    most ``largest`` in magnitude (0 for a plain expectation): (n + terms + 8) u (|R| +
+    gamma largest), n the nonzero successors of a row (``terms_per_row``), |R| ``reward``
+    (any shape; default max |R|). The 8 counts the products, the discount, the reward's
+    addition and the raise itself."""
+    mdp = pomdp.mdp
+    dtype = mdp.reward.dtype
+    row_terms = solvers._terms_per_row(mdp).astype(dtype) + jnp.asarray(terms, dtype)
+    reward = jnp.max(jnp.abs(mdp.reward)) if reward is None else reward
+    return (row_terms + 8) * _unit(dtype) * (reward + mdp.discount * largest)
+
+
+def _dot_slack(weights: jax.Array, vectors: jax.Array, mask: jax.Array) -> jax.Array:
+    """[] a bound on the rounding of the computed ``weights [S] . vectors[k]`` (``vectors
+    [K, S]``, ``mask [K]`` the rows in use): (nonzero weights + 4) u |w|_1 max |vectors|."""
+    largest = jnp.max(jnp.where(mask[:, None], jnp.abs(vectors), 0.0))
+    total = jnp.sum(jnp.abs(weights))
+    return (_nonzeros(weights) + 4) * _unit(weights.dtype) * total * largest
+
+
 # -- the model through the layout's operations -------------------------------------------
 def _chains(pomdp: POMDP) -> Any:
     """The layout restricted to each action, stacked: a chain pytree with a leading [A]
@@ -279,12 +333,15 @@ def _predict(chain: Any, belief: jax.Array) -> jax.Array:
 
 def _start_values(pomdp: POMDP, upper: bool) -> jax.Array:
     """[] a constant bound on V*: max R / (1 - gamma) (upper) or min R / (1 - gamma) (lower),
-    widened to include 0 when a terminal state (value 0) exists."""
+    widened to include 0 when a terminal state (value 0) exists, and outward by its
+    rounding."""
     mdp = pomdp.mdp
     extreme = jnp.max(mdp.reward) if upper else jnp.min(mdp.reward)
     with_terminal = jnp.maximum(extreme, 0.0) if upper else jnp.minimum(extreme, 0.0)
     extreme = jnp.where(jnp.any(mdp.terminal), with_terminal, extreme)
-    return extreme / (1.0 - mdp.discount)
+    start = extreme / (1.0 - mdp.discount)
+    outward = 4.0 * _unit(start.dtype) * jnp.abs(start)  # the division's rounding and 1 - gamma's
+    return start + outward if upper else start - outward
 
 
 def _iterate(sweep, start, discount, tol, max_iterations):
@@ -308,13 +365,16 @@ def _iterate(sweep, start, discount, tol, max_iterations):
     return values, iterations, residual, residual <= threshold
 
 
-def _bound(pomdp, alpha, iterations, residual, converged, tol) -> Bound:
+def _bound(pomdp, alpha, iterations, residual, converged, tol, upper: bool) -> Bound:
     num_actions = pomdp.num_actions
+    mask = jnp.ones((num_actions,), bool)
+    initial = jnp.max(jnp.matmul(alpha, pomdp.initial_belief, precision=HIGHEST))
+    slack = _dot_slack(pomdp.initial_belief, alpha, mask)
     return Bound(
         alpha=alpha,
         action=jnp.arange(num_actions, dtype=jnp.int32),
-        mask=jnp.ones((num_actions,), bool),
-        initial=jnp.max(jnp.matmul(alpha, pomdp.initial_belief, precision=HIGHEST)),
+        mask=mask,
+        initial=initial + slack if upper else initial - slack,
         discount=pomdp.mdp.discount,
         tol=jnp.asarray(tol, alpha.dtype),
         iterations=iterations,
@@ -330,7 +390,7 @@ def _q_value_bound(pomdp, sweep, tol, max_iterations) -> Bound:
     start = jnp.where(mdp.terminal[:, None], 0.0, _start_values(pomdp, upper=True))
     start = jnp.broadcast_to(start, mdp.reward.shape).astype(mdp.reward.dtype)
     q_values, *rest = _iterate(sweep, start, mdp.discount, tol, max_iterations)
-    return _bound(pomdp, q_values.T, *rest, tol)
+    return _bound(pomdp, q_values.T, *rest, tol, upper=True)
 
 
 # -- bounds ------------------------------------------------------------------------------
@@ -341,6 +401,7 @@ def _qmdp(pomdp: POMDP, tol, max_iterations: int) -> Bound:
     def sweep(q_values):  # [S, A]
         values = jnp.where(mdp.terminal, 0.0, jnp.max(q_values, axis=1))
         backed_up = mdp.reward + mdp.discount * mdp.expect(values)
+        backed_up = backed_up + _slack(pomdp, 0, jnp.max(jnp.abs(values)), jnp.abs(mdp.reward))
         return jnp.where(mdp.terminal[:, None], 0.0, backed_up)
 
     return _q_value_bound(pomdp, sweep, tol, max_iterations)
@@ -383,6 +444,8 @@ def _fast_informed_bound(pomdp: POMDP, tol, max_iterations: int) -> Bound:
         backed_up = jax.vmap(per_action, in_axes=(0, 0, 1, None), out_axes=1)(
             chains, observation, mdp.reward, live
         )
+        largest = jnp.max(jnp.abs(live))
+        backed_up = backed_up + _slack(pomdp, pomdp.num_observations, largest, jnp.abs(mdp.reward))
         return jnp.where(mdp.terminal[:, None], 0.0, backed_up)
 
     return _q_value_bound(pomdp, sweep, tol, max_iterations)
@@ -412,12 +475,16 @@ def _blind_policy_bound(pomdp: POMDP, tol, max_iterations: int) -> Bound:
     def sweep(alpha):  # [A, S]
         live = jnp.where(mdp.terminal[None], 0.0, alpha)
         expected = jax.vmap(_expect)(chains, live)
-        return jnp.where(mdp.terminal[None], 0.0, mdp.reward.T + mdp.discount * expected)
+        # Each action's own rewards and values: repeating a reaches only alpha[a].
+        reward = jnp.max(jnp.abs(mdp.reward.T), axis=1, keepdims=True)
+        largest = jnp.max(jnp.abs(live), axis=1, keepdims=True)
+        backed_up = mdp.reward.T + mdp.discount * expected - _slack(pomdp, 0, largest, reward)
+        return jnp.where(mdp.terminal[None], 0.0, backed_up)
 
     start = jnp.where(mdp.terminal[None], 0.0, _start_values(pomdp, upper=False))
     start = jnp.broadcast_to(start, mdp.reward.T.shape).astype(mdp.reward.dtype)
     alpha, *rest = _iterate(sweep, start, mdp.discount, tol, max_iterations)
-    return _bound(pomdp, alpha, *rest, tol)
+    return _bound(pomdp, alpha, *rest, tol, upper=False)
 
 
 def blind_policy_bound(pomdp: POMDP, *, tol: float = 1e-6, max_iterations: int = 100_000) -> Bound:
@@ -496,26 +563,87 @@ def sawtooth(
         phi_i = min over s with b_i(s) > 0 of w(s) / b_i(s),
 
     from upper bounds ``corners [S]`` c at the corners and ``values [N]`` v at ``beliefs
-    [N, S]`` (``mask [N]`` the points in use)."""
+    [N, S]`` (``mask [N]`` the points in use), raised by a bound on its rounding
+    (:func:`_sawtooth_slack`)."""
     base = jnp.dot(weights, corners, precision=HIGHEST)
     support = beliefs > 0
     ratios = jnp.where(support, weights[None] / jnp.where(support, beliefs, 1.0), jnp.inf)
     phi = jnp.min(ratios, axis=-1)  # [N]
     drops = phi * (values - jnp.matmul(beliefs, corners, precision=HIGHEST))
     drops = jnp.where(mask & jnp.isfinite(phi), drops, 0.0)
-    return base + jnp.minimum(0.0, jnp.min(drops))
+    computed = base + jnp.minimum(0.0, jnp.min(drops))
+    return computed + _sawtooth_slack(weights, beliefs, values, mask, corners, computed)
+
+
+def _sawtooth_scale(values, mask, corners) -> jax.Array:
+    """[] 2 max |c| + max |v|: at most that times |w|_1 bounds |U(w)| and each drop's
+    phi_i |v_i - b_i . c| (phi_i <= |w|_1 as b_i sums to 1)."""
+    largest = jnp.max(jnp.where(mask, jnp.abs(values), 0.0))
+    return 2.0 * jnp.max(jnp.abs(corners)) + largest
+
+
+def _sawtooth_slack(weights, beliefs, values, mask, corners, computed) -> jax.Array:
+    """[] a bound on the rounding of a computed sawtooth value ``computed`` at ``weights``:
+    w . c adds the nonzero weights' products, b_i . c the point's support's, and phi_i, the
+    difference and the product round once each, so (nonzero weights + largest support + 8)
+    u (|w|_1 (2 max |c| + max |v|) + |U|) bounds it."""
+    support = jnp.max(jnp.where(mask, _nonzeros(beliefs), 0.0))
+    terms = _nonzeros(weights) + support + 8
+    scale = jnp.sum(jnp.abs(weights)) * _sawtooth_scale(values, mask, corners)
+    return terms * _unit(weights.dtype) * (scale + jnp.abs(computed))
+
+
+def _at_corners(beliefs: jax.Array, corners: jax.Array) -> jax.Array:
+    """[K] upper bounds beliefs[k] . c from upper bounds ``corners [S]`` c on V* at the
+    corners (``beliefs [K, S]``), raised by the products' rounding."""
+    values = jnp.matmul(beliefs, corners, precision=HIGHEST)
+    largest = jnp.max(jnp.abs(corners))
+    terms = _nonzeros(beliefs) + 4
+    return values + terms * _unit(values.dtype) * jnp.sum(jnp.abs(beliefs), -1) * largest
 
 
 def _upper_backup(pomdp, chains, beliefs, values, mask, corners, belief) -> jax.Array:
     """[] max_a R(b, a) + gamma sum_o U(P(., o | b, a)): the backup of the sawtooth bound
-    at ``belief [S]``, itself an upper bound on V*(b)."""
+    at ``belief [S]``, itself an upper bound on V*(b), raised by its rounding
+    (:func:`_upper_backup_slack`)."""
+    return jnp.max(_upper_q_values(pomdp, chains, beliefs, values, mask, corners, belief)[0])
+
+
+def _upper_q_values(pomdp, chains, beliefs, values, mask, corners, belief):
+    """(q [A], slack [A]): R(b, a) + gamma sum_o U(P(., o | b, a)) each raised by its
+    rounding ``slack`` (:func:`_upper_backup_slack`): upper bounds on the Q-values of
+    ``belief [S]``."""
     mdp = pomdp.mdp
     joints = _successor_joints(pomdp, chains, belief)  # [A, O, S']
     flat = joints.reshape(-1, joints.shape[-1])
     future = jax.vmap(lambda w: sawtooth(w, beliefs, values, mask, corners))(flat)
-    future = future.reshape(joints.shape[:2]).sum(axis=1)  # [A]
+    future = future.reshape(joints.shape[:2])  # [A, O]
     live = jnp.where(mdp.terminal, 0.0, belief)
-    return jnp.max(jnp.matmul(live, mdp.reward, precision=HIGHEST) + mdp.discount * future)
+    q_values = jnp.matmul(live, mdp.reward, precision=HIGHEST) + mdp.discount * future.sum(1)
+    slack = _upper_backup_slack(pomdp, live, future, q_values, values, mask, corners)
+    return q_values + slack, slack
+
+
+def _upper_backup_slack(pomdp, live, future, q_values, values, mask, corners) -> jax.Array:
+    """[A] a bound on the rounding of the computed ``q_values [A]`` = b . R(., a) + gamma
+    sum_o U(w_{a, o}) at the live belief ``live [S]``, where ``future [A, O]`` are the
+    sawtooth values (each already raised for its own rounding) at the computed weights
+    w_{a, o} = O(o | ., a) sum_s b(s) P(. | s, a).
+
+    Each weight adds at most the belief's nonzero entries, so it is within (support + 2) u
+    of the exact one relatively; U moves by at most that times |w|_1 (2 max |c| + max |v|)
+    (:func:`_sawtooth_scale`), and the weights of the O observations sum to at most |b|_1.
+    b . R adds the support's products, the sum over o adds O terms, the discount and the
+    addition round once each."""
+    unit = _unit(q_values.dtype)
+    support = _nonzeros(live)
+    mass = jnp.sum(jnp.abs(live))
+    reward = jnp.max(jnp.abs(pomdp.mdp.reward), axis=0)  # [A], each action's own
+    scale = reward + pomdp.mdp.discount * _sawtooth_scale(values, mask, corners)
+    weights = (support + 8) * unit * mass * scale
+    sums = (pomdp.num_observations + 4) * unit
+    sums = sums * (pomdp.mdp.discount * jnp.sum(jnp.abs(future), 1) + jnp.abs(q_values))
+    return weights + sums
 
 
 # -- the belief set ----------------------------------------------------------------------
@@ -696,6 +824,10 @@ def _back_up_along(pomdp, chains, beliefs, values, mask, corners, rows):
 PLAN_MEMORY = 16
 # Sweeps without a narrower bracket after which a controller's evaluation stops.
 STALLED_SWEEPS = 32
+# The bound on the evaluation's rounding per node: the most sweeps, and the relative change
+# under which they stop (each sweep's bound holds).
+NODE_ROUNDING_SWEEPS = 10_000
+NODE_ROUNDING_CHANGE = 1e-3
 # The stamp of a link to a blind node (always in the controller).
 BLIND_STAMP = -2
 
@@ -838,14 +970,16 @@ def _evaluate_nodes(pomdp, chains, start, action, successor, mask, tol, max_iter
     ``tol`` in float32 for large values), or ``max_iterations`` (at least one sweep).
 
     With T the operator and v* its fixed point (the controller's values), v* - v_m =
-    (I - gamma M)^-1 gamma M (v_m - v_(m-1)) for v_m = T v_(m-1), where M is the controller's
-    (node, state) transition matrix; (I - gamma M)^-1 gamma M is non-negative with row sums
-    gamma / (1 - gamma), so v_m + c min(0, min d) <= v* <= v_m + c max(0, max d) entrywise, with
-    d = v_m - v_(m-1) and c = gamma / (1 - gamma).
+    (I - gamma M)^-1 (gamma M (v_m - v_(m-1)) - e) for the computed v_m = T v_(m-1) + e,
+    where M is the controller's (node, state) transition matrix and |e| <= delta the
+    sweep's rounding (:func:`_slack`); (I - gamma M)^-1 gamma M is non-negative with row sums
+    gamma / (1 - gamma), so v_m + c min(0, min d) - r <= v* <= v_m + c max(0, max d) + r
+    entrywise, with d = v_m - v_(m-1), c = gamma / (1 - gamma) and r = delta / (1 - gamma)
+    at most (per node: :func:`_node_rounding`).
 
     Returns:
-      (lower [N, S] = v_m + c min(0, min d), width [] = c (max(0, max d) - min(0, min d)),
-      sweeps [] int32).
+      (lower [N, S] = v_m + c min(0, min d) - r, width [] = c (max(0, max d) -
+      min(0, min d)) + 2 max r, r [N] (:func:`_node_rounding`), sweeps [] int32).
     """
     mdp = pomdp.mdp
     discount = mdp.discount
@@ -886,7 +1020,45 @@ def _evaluate_nodes(pomdp, chains, start, action, successor, mask, tol, max_iter
     values, iterations, rise, fall, _, _ = jax.lax.while_loop(
         keep_going, body, (*first, jnp.zeros((), jnp.int32))
     )
-    return values + scale * fall, scale * (rise - fall), iterations
+    rounding = _node_rounding(pomdp, reward, values, rise - fall, successor, mask)
+    # 4 u more for d's rounding and the bracket's own arithmetic.
+    largest = jnp.max(jnp.abs(values), axis=1) + rise - fall
+    rounding = rounding + 4.0 * _unit(values.dtype) * (largest + scale * (rise - fall))
+    rounding = jnp.where(mask, rounding, 0.0)
+    lower = values + scale * fall - rounding[:, None]
+    return lower, scale * (rise - fall) + 2.0 * jnp.max(rounding), rounding, iterations
+
+
+def _node_rounding(pomdp, reward, values, change, successor, mask) -> jax.Array:
+    """[N] r(n): how far the rounding of the evaluation's sweeps can move the bracket of
+    node n's values (:func:`_evaluate_nodes`), each way.
+
+    A computed sweep is within delta(n) (:func:`_slack`, with node n's rewards and the
+    largest |value| of its successors) of the exact one at node n, and (I - gamma M)^-1
+    carries delta along the controller's links: r = delta + gamma max_o r(successor(n, o))
+    bounds it. Iterated from the constant max delta / (1 - gamma) (above the fixed point,
+    and the map is monotone), every iterate is a bound; the loop stops once one changes
+    r by at most ``NODE_ROUNDING_CHANGE`` of its largest entry. Nodes whose plans stay among
+    small values keep a small r where a blind node's large values would not."""
+    discount = pomdp.mdp.discount
+    magnitude = jnp.max(jnp.abs(values), axis=1) + change  # [N], v_(m-1)'s too
+    successors = jnp.max(magnitude[successor], axis=1)
+    node_reward = jnp.max(jnp.abs(reward), axis=1)
+    delta = jnp.where(mask, _slack(pomdp, pomdp.num_observations, successors, node_reward), 0)
+
+    def keep_going(carry):
+        _, change, iteration = carry
+        return change & (iteration < NODE_ROUNDING_SWEEPS)
+
+    def body(carry):
+        bound, _, iteration = carry
+        new = delta + discount * jnp.max(bound[successor], axis=1)
+        moved = jnp.max(bound - new) > NODE_ROUNDING_CHANGE * jnp.max(new)
+        return jnp.minimum(bound, new), moved, iteration + 1
+
+    start = jnp.full_like(delta, jnp.max(delta) / (1.0 - discount))
+    bound, *_ = jax.lax.while_loop(keep_going, body, (start, jnp.ones((), bool), 0))
+    return bound
 
 
 def _embed(controller: FiniteStateController, ids, num_nodes: int, filler) -> FiniteStateController:
@@ -901,6 +1073,7 @@ def _embed(controller: FiniteStateController, ids, num_nodes: int, filler) -> Fi
 
     return controller.replace(
         node_values=scatter(controller.node_values, 0),
+        rounding=scatter(controller.rounding, 0),
         action=scatter(controller.action, 0),
         successor=scatter(ids[controller.successor], filler),
         mask=scatter(controller.mask, False),
@@ -946,10 +1119,10 @@ def _controller(pomdp, chains, pool, current, policy, beliefs, blind, tol, max_i
         return _successor_table(pomdp, chains, beliefs, scores, compact_mask, chunk)
 
     def evaluate(start, action, successor, mask):
-        values, width, iterations = _evaluate_nodes(
+        values, width, rounding, iterations = _evaluate_nodes(
             pomdp, chains, start, action, successor, mask, tol, max_iterations
         )
-        return FiniteStateController(values, action, successor, mask, width, iterations)
+        return FiniteStateController(values, action, successor, mask, width, rounding, iterations)
 
     def alone(chosen):  # the current vectors and the blind nodes, successors from chosen
         repeat = capacity + blind_action
@@ -1130,7 +1303,7 @@ def _point_based(
     policy = AlphaVectorPolicy(alpha, action, slots)
     pool = _initial_pool(policy, plan_memory * max_beliefs, pomdp.num_observations)
     current = jnp.arange(max_beliefs, dtype=jnp.int32)  # the pool's nodes of the vectors
-    upper_values = jnp.matmul(beliefs, corners, precision=HIGHEST)
+    upper_values = _at_corners(beliefs, corners)
     identity = jnp.eye(num_states, dtype=initial.dtype)
     sweep_lower = _SWEEPS[method]
 
@@ -1143,7 +1316,7 @@ def _point_based(
         del policy, key, now
         grown, grown_mask = _expand(pomdp, chains, beliefs, belief_mask, 1e-6)
         added = grown_mask & ~belief_mask
-        new_upper = jnp.matmul(grown, corners, precision=HIGHEST)
+        new_upper = _at_corners(grown, corners)
         upper_values = jnp.where(added, new_upper, upper_values)
         return grown, grown_mask, upper_values, seen, jnp.any(added)
 
@@ -1250,6 +1423,19 @@ def _point_based(
         carry = jax.lax.while_loop(keep_going, body, carry)
         return carry, certify(carry), jnp.zeros((), bool)
 
+    def rounding_at_start(carry, controller):
+        # The slacks at b_0: the controller's evaluation's over 1 - gamma and its products'
+        # (lower); one raised upper backup's over 1 - gamma (where the raised backups' fixed
+        # point sits were every belief's slack b_0's) and the sawtooth's (upper).
+        beliefs, belief_mask, upper_values, corners = carry[2:6]
+        upper_set = (beliefs, upper_values, belief_mask, corners)
+        lower = controller.rounding[controller.start(initial)]
+        lower = lower + _dot_slack(initial, controller.node_values, controller.mask)
+        q_values, slack = _upper_q_values(pomdp, chains, *upper_set, initial)
+        upper = slack[jnp.argmax(q_values)] / (1.0 - mdp.discount)
+        upper = upper + _sawtooth_slack(initial, *upper_set, carry[8])
+        return lower + upper
+
     def not_certified(outer):
         carry, controller, first = outer
         gap = carry[8] - controller.values(initial)
@@ -1269,6 +1455,7 @@ def _point_based(
     iterations, backups, expansions = carry[9:12]
     lower = controller.values(initial)
     return POMDPSolution(
+        rounding=rounding_at_start(carry, controller),
         alpha=policy.alpha,
         action=policy.action,
         mask=policy.mask,
@@ -1345,7 +1532,7 @@ def _point_based_solver(method: str):
             per_belief = pomdp.num_actions * pomdp.num_observations * pomdp.num_states
             chunk = max(1, min(int(max_beliefs), BATCH_ENTRIES // max(per_belief, 1)))
         key = jax.random.PRNGKey(0) if key is None else key
-        return _point_based(
+        solution = _point_based(
             pomdp,
             key,
             tol,
@@ -1363,8 +1550,35 @@ def _point_based_solver(method: str):
             descents=int(descents),
             max_depth=int(max_depth),
         )
+        _warn_if_uncertified(method, solution, int(max_iterations))
+        return solution
 
     return solve
+
+
+def _warn_if_uncertified(name: str, solution: POMDPSolution, max_iterations: int) -> None:
+    """Eager calls (nothing traced): one warning line when ``converged`` is False, saying
+    why and naming the fix. Under jit or vmap the flag is a tracer and nothing is said."""
+    fields = (solution.converged, solution.gap, solution.rounding, solution.tol)
+    if not is_concrete(*fields) or any(jnp.ndim(field) for field in fields):
+        return
+    if bool(solution.converged):
+        return
+    tol, gap, rounding = float(solution.tol), float(solution.gap), float(solution.rounding)
+    dtype = jnp.dtype(solution.tol.dtype).name
+    if rounding >= tol:
+        wider = "" if dtype == "float64" else " or jax.config.update('jax_enable_x64', True)"
+        message = (
+            f"{name}: {dtype} rounding cannot certify tol={tol:g} here (the gap at b_0 is "
+            f"{gap:.2g}, about {rounding:.2g} of it rounding's): pass "
+            f"tol={solvers._round_up(gap)}{wider}"
+        )
+    else:
+        message = (
+            f"{name} ran out of max_iterations={max_iterations} before certifying tol={tol:g} "
+            f"(the gap at b_0 is {gap:.2g}): raise max_iterations or max_beliefs"
+        )
+    warnings.warn(message, RuntimeWarning, stacklevel=3)
 
 
 _ARGS_DOC = """

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import enable_x64
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from reference_mdps import tiger
@@ -46,15 +47,26 @@ def tiger_exact():
     return exact_value_iteration(tiger(), tol=1e-4)
 
 
+@pytest.fixture(scope="module")
+def tiger64_exact():
+    """The oracle for float64 Tiger: its probabilities are not float32's (0.85 is not
+    0.85f), and V* moves by about 4e-6 between the two."""
+    with enable_x64():
+        return exact_value_iteration(tiger(), tol=1e-6)
+
+
 def test_tiger_bounds_match_their_closed_forms():
     # By hand, discount 0.95, uniform belief: QMDP knows the state after one step, so opening
     # the right door always earns 10: V_MDP = 10 / 0.05 = 200 and QMDP(b_0) = -1 + 0.95 * 200.
-    np.testing.assert_allclose(qmdp(tiger()).initial, 189.0, rtol=1e-5)
+    # Each bound is moved outward by its rounding (in float32 about 1e-5 of it), never in.
+    upper = float(qmdp(tiger()).initial)
+    assert 189.0 <= upper <= 189.0 * (1 + 1e-4)
     # The fast informed bound sees the observation: one listen reveals the state in its
     # model, V(b_0) = -1 + 0.95 (10 + 0.95 V(b_0)), V(b_0) = 8.5 / (1 - 0.95^2).
-    np.testing.assert_allclose(fast_informed_bound(tiger()).initial, 8.5 / 0.0975, rtol=1e-5)
+    upper = float(fast_informed_bound(tiger()).initial)
+    assert 8.5 / 0.0975 <= upper <= 8.5 / 0.0975 * (1 + 1e-4)
     # The best blind policy listens forever: -1 / (1 - 0.95).
-    np.testing.assert_allclose(blind_policy_bound(tiger()).initial, -20.0, rtol=1e-5)
+    assert -20.0 * (1 + 1e-4) <= float(blind_policy_bound(tiger()).initial) <= -20.0
 
 
 def test_exact_oracle_on_tiger_is_a_tight_certified_value(tiger_exact):
@@ -65,28 +77,50 @@ def test_exact_oracle_on_tiger_is_a_tight_certified_value(tiger_exact):
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_point_based_bounds_bracket_the_exact_tiger_value_within_1e_3(solver, tiger_exact):
+def test_point_based_bounds_bracket_the_exact_tiger_value_within_1e_3(solver, tiger64_exact, x64):
+    # float64: float32's rounding alone accounts for about 0.02 of Tiger's gap (rewards of
+    # 100 over 1 - gamma = 0.05), so it cannot certify tol 1e-4 (the test below).
     solution = solver(tiger(), tol=1e-4, max_beliefs=64)
-    exact_low = tiger_exact.initial
-    exact_high = tiger_exact.initial + tiger_exact.error_bound
-    slack = 1e-4  # float32 rounding of values near 20
-    assert float(solution.lower) <= exact_high + slack
-    assert float(solution.upper) >= exact_low - slack
+    exact_low = tiger64_exact.initial
+    exact_high = tiger64_exact.initial + tiger64_exact.error_bound
+    assert float(solution.lower) <= exact_high
+    assert float(solution.upper) >= exact_low
     assert abs(float(solution.lower) - exact_low) <= 1e-3
     assert abs(float(solution.upper) - exact_low) <= 1e-3
     assert bool(solution.converged)
     assert int(solution.backups) > 0 and int(solution.expansions) > 0
 
 
-def test_gap_driven_trials_close_tiger_s_gap_with_room_for_four_beliefs(tiger_exact):
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_float32_bounds_carry_their_rounding_and_refuse_a_tol_it_cannot_certify(
+    solver, tiger_exact
+):
+    # Tiger with rewards x 1000 in float32: values near 2e4, where float32's spacing is 2e-3
+    # and a sweep's rounding carries over 1 / (1 - gamma) = 20. The bounds still bracket the
+    # exact value (1000 times Tiger's: V* is linear in the rewards), with no slack.
+    base = tiger()
+    pomdp = POMDP.create(
+        MDP.from_dense(base.mdp.transition.to_dense(), 1000.0 * base.mdp.reward, 0.95),
+        base.observation,
+    )
+    with pytest.warns(RuntimeWarning, match="float32 rounding cannot certify tol=1 "):
+        solution = solver(pomdp, tol=1.0, max_beliefs=64, max_iterations=100)
+    assert float(solution.lower) <= 1000.0 * (tiger_exact.initial + tiger_exact.error_bound)
+    assert float(solution.upper) >= 1000.0 * tiger_exact.initial
+    # Rounding alone accounts for more than tol, so converged is False however many sweeps
+    # run, and most of the gap is rounding's.
+    assert float(solution.rounding) >= 1.0 and not bool(solution.converged)
+    assert float(solution.gap) <= 2.0 * float(solution.rounding)
+
+
+def test_gap_driven_trials_close_tiger_s_gap_with_room_for_four_beliefs(tiger64_exact, x64):
     # Trials visit more beliefs than the set holds, so a full set replaces the rows longest
     # off the trials' paths (more rows written than there are rows); the bounds still meet
     # at the exact value.
     solution = pbvi(tiger(), tol=1e-4, max_beliefs=4, expansion="gap")
     assert bool(solution.converged) and int(solution.expansions) > 4
-    slack = 1e-4  # float32 rounding of values near 20
-    assert float(solution.lower) <= tiger_exact.initial + tiger_exact.error_bound + slack
-    assert float(solution.upper) >= tiger_exact.initial - slack
+    assert float(solution.lower) <= tiger64_exact.initial + tiger64_exact.error_bound
+    assert float(solution.upper) >= tiger64_exact.initial
     assert float(solution.gap) <= 1e-3
     # A replaced row holds a belief, as a new one does.
     assert np.all(np.asarray(solution.belief_mask))
@@ -104,12 +138,12 @@ def test_point_based_bounds_bracket_the_exact_value_of_random_pomdps(seed):
     # Room for 4 beliefs: the trials replace rows, and every bound stays a bound.
     for solver, expansion, capacity in [*runs, (pbvi, "gap", 4)]:
         solution = solver(pomdp, tol=1e-3, max_beliefs=capacity, expansion=expansion)
-        assert float(solution.lower) <= exact.initial + exact.error_bound + 1e-4
-        assert float(solution.upper) >= exact.initial - 1e-4
-    assert float(qmdp(pomdp).initial) >= exact.initial - 1e-4
-    assert float(fast_informed_bound(pomdp).initial) >= exact.initial - 1e-4
+        assert float(solution.lower) <= exact.initial + exact.error_bound
+        assert float(solution.upper) >= exact.initial
+    assert float(qmdp(pomdp).initial) >= exact.initial
+    assert float(fast_informed_bound(pomdp).initial) >= exact.initial
     assert float(fast_informed_bound(pomdp).initial) <= float(qmdp(pomdp).initial) + 1e-4
-    assert float(blind_policy_bound(pomdp).initial) <= exact.initial + exact.error_bound + 1e-4
+    assert float(blind_policy_bound(pomdp).initial) <= exact.initial + exact.error_bound
 
 
 @jax.jit
@@ -234,18 +268,18 @@ def test_lower_is_the_exact_value_of_the_controller_at_b0(seed):
         start = int(controller.start(pomdp.initial_belief))
         value = float(exact[start] @ np.asarray(pomdp.initial_belief, np.float64))
         width = float(controller.error_bound)
-        slack = 1e-4  # float32 rounding of values near 10
-        assert float(solution.lower) <= value + slack
-        assert value <= float(solution.lower) + width + slack
+        # The bracket carries its own rounding: no slack.
+        assert float(solution.lower) <= value
+        assert value <= float(solution.lower) + width
         # Every node's values are bracketed the same way.
         used = np.asarray(controller.mask)
         node_values = np.asarray(controller.node_values, np.float64)[used]
-        assert np.all(node_values <= exact[used] + slack)
-        assert np.all(exact[used] <= node_values + width + slack)
+        assert np.all(node_values <= exact[used])
+        assert np.all(exact[used] <= node_values + width)
         # The controller holds a node repeating each action (the blind policies), so it is
-        # worth at least the best of them.
+        # worth at least the best of them (but for the rounding of b_0's products).
         blind = float(blind_policy_bound(pomdp).initial)
-        assert float(solution.lower) >= blind - width - slack
+        assert float(solution.lower) >= blind - width - 1e-5
 
 
 def old_construction_value(pomdp: POMDP, solution, blind) -> float:
@@ -359,9 +393,8 @@ def test_gap_driven_trials_tighten_the_upper_bound_where_pbvi_s_expansion_left_i
 @pytest.mark.parametrize("upper_every", [0, 3])
 def test_the_bounds_hold_whatever_the_upper_sweeps_period(upper_every, tiger_exact):
     solution = pbvi(tiger(), tol=1e-4, max_beliefs=64, upper_every=upper_every)
-    slack = 1e-4  # float32 rounding of values near 20
-    assert float(solution.lower) <= tiger_exact.initial + tiger_exact.error_bound + slack
-    assert float(solution.upper) >= tiger_exact.initial - slack
+    assert float(solution.lower) <= tiger_exact.initial + tiger_exact.error_bound
+    assert float(solution.upper) >= tiger_exact.initial
 
 
 def test_a_controller_s_evaluation_stops_when_its_bracket_stops_narrowing():
@@ -378,7 +411,7 @@ def test_a_controller_s_evaluation_stops_when_its_bracket_stops_narrowing():
     action = jnp.array([0, 2, 1], jnp.int32)  # listen, open-right, open-left
     successor = jnp.array([[1, 2], [0, 0], [0, 0]], jnp.int32)
     start = jnp.zeros((3, 2), jnp.float32)
-    lower, width, iterations = pomdp_solvers._evaluate_nodes(
+    lower, width, rounding, iterations = pomdp_solvers._evaluate_nodes(
         pomdp,
         pomdp_solvers._chains(pomdp),
         start,
@@ -403,10 +436,12 @@ def test_a_controller_s_evaluation_stops_when_its_bracket_stops_narrowing():
                     weight *= observation[node_action, after, seen]
                     matrix[2 * node + state, 2 * next_node + after] += weight
     exact = np.linalg.solve(np.eye(6) - 0.95 * matrix, rewards).reshape(3, 2)
-    # float32 rounding: a few spacings of the largest value, carried over 1 / (1 - gamma)
-    slack = 4 * float(np.spacing(np.float32(np.abs(exact).max()))) / (1 - 0.95)
-    assert np.all(np.asarray(lower) <= exact + slack)
-    assert np.all(np.asarray(lower) + float(width) >= exact - slack)
+    # The bracket carries its float32 rounding (without it the lower end was 0.067 above
+    # the exact value at node 0), and stays within 1e-4 of the values relatively.
+    assert np.all(np.asarray(lower) <= exact)
+    assert np.all(np.asarray(lower) + float(width) >= exact)
+    assert float(width) <= 1e-4 * np.abs(exact).max()
+    assert np.all(np.asarray(rounding) > 0)
 
 
 def test_without_upper_sweeps_or_trials_the_upper_bound_stays_at_the_corners():
@@ -416,7 +451,7 @@ def test_without_upper_sweeps_or_trials_the_upper_bound_stays_at_the_corners():
     options = dict(tol=1e-4, max_beliefs=16, max_iterations=20, expansion="spread")
     never = pbvi(tiger(), upper_every=0, corner_every=0, **options)
     corners = float(jnp.dot(tiger().initial_belief, never.corner_values))
-    np.testing.assert_allclose(float(never.upper), corners, rtol=1e-6)
+    assert corners <= float(never.upper) <= corners * (1 + 1e-5)  # raised by its rounding
     every = pbvi(tiger(), upper_every=1, corner_every=0, **options)
     assert float(every.upper) < corners - 1.0
 
@@ -461,9 +496,11 @@ def test_sawtooth_interpolates_between_the_corners_and_the_points():
     # At the point itself the bound is its value; halfway to a corner (b = (0.75, 0.25)):
     # phi = min(0.75 / 0.5, 0.25 / 0.5) = 0.5, U = 10 + 0.5 (4 - 10) = 7.
     bound = jax.jit(sawtooth)  # one program for the three beliefs
-    np.testing.assert_allclose(bound(jnp.array([0.5, 0.5]), points, values, mask, corners), 4)
-    np.testing.assert_allclose(bound(jnp.array([0.75, 0.25]), points, values, mask, corners), 7)
-    np.testing.assert_allclose(bound(jnp.array([1.0, 0.0]), points, values, mask, corners), 10)
+    # Each is raised by its rounding: at most (nonzero weights + support + 8) u (|w|_1
+    # (2 max |c| + max |v|) + |U|), under 1e-4 here in float32.
+    for belief, value in (([0.5, 0.5], 4), ([0.75, 0.25], 7), ([1.0, 0.0], 10)):
+        computed = float(bound(jnp.array(belief), points, values, mask, corners))
+        assert value <= computed <= value + 1e-4
 
 
 def test_prune_keeps_exactly_the_vectors_that_are_best_somewhere():
@@ -544,6 +581,7 @@ def lowered_solve(solver, pomdp: POMDP, **options):
 
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(pomdp_solvers, "_point_based", lower_instead)
+        patch.setattr(pomdp_solvers, "_warn_if_uncertified", lambda *arguments: None)
         lowered = solver(pomdp, **options)
     return lowered, recorded["arguments"]
 

@@ -40,6 +40,7 @@ with --expansion spread) after every row, so a run cut short keeps the rows it f
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 import time
@@ -65,6 +66,9 @@ from jaxmdp.pomdp_solvers import (  # noqa: E402
 DATA = Path(__file__).resolve().parent.parent / "tests" / "data" / "pomdp"
 NUMPY_BELIEFS = 256  # beliefs the numpy backup of the throughput row times
 
+# Problems solved in float64: Tiger's rewards of 100 over 1 - gamma = 0.05 make float32's
+# rounding alone about 1e-3 of its certified gap, the size of its target.
+FLOAT64 = {"Tiger"}
 # name: (builder, (max_beliefs, sweeps, episodes), the same in --quick (None: left out))
 PROBLEMS = {
     "Tiger": (
@@ -316,6 +320,7 @@ def row(
         "problem": name,
         "states": pomdp.num_states,
         "layout": type(pomdp.mdp.transition).__name__,
+        "dtype": jnp.dtype(solution.lower.dtype).name,
         "actions": pomdp.num_actions,
         "observations": pomdp.num_observations,
         "max_beliefs": max_beliefs,
@@ -540,7 +545,9 @@ def markdown(rows: list[dict], throughput: dict | None, complete: bool) -> str:
         f"PBVI (`jaxmdp.pomdp_solvers.pbvi`, tol 1e-3 on the gap at b_0, {grown}): `lower` is "
         "the exact value of the returned finite-state controller (certified), `simulated` its "
         "Monte Carlo value with the 95 % interval, `upper` the sawtooth bound on V*(b_0); "
-        "`compile s` apart from `solve s` (steady state). `exact`: the numpy oracle "
+        "`compile s` apart from `solve s` (steady state); float32, but "
+        f"{', '.join(sorted(FLOAT64))} in float64 (its rewards over 1 - gamma make float32's "
+        "rounding alone about 1e-3 of its gap). `exact`: the numpy oracle "
         "(incremental pruning). `vectors at b_0`: max_k b_0 . alpha_k of the last sweep's "
         "vectors, which certify no policy (each values a plan that continues with vectors a "
         "later sweep replaced); where it is far above `lower`, the controller built from them "
@@ -613,7 +620,8 @@ def main() -> None:
     runs = [(name, every) for name in names for every in args.upper_every]
     for index, (name, every) in enumerate(runs):
         with_exact = not (args.quick or args.no_exact)
-        rows.append(row(name, args.quick, with_exact, args.expansion, every))
+        with jax.enable_x64(True) if name in FLOAT64 else contextlib.nullcontext():
+            rows.append(row(name, args.quick, with_exact, args.expansion, every))
         print(rows[-1], flush=True)
         complete = index == len(runs) - 1
         extra = {"throughput": throughput, "complete": complete, "searched": SEARCHED}

@@ -39,7 +39,7 @@ Rounding: every bound holds in the dtype's arithmetic, not only in exact arithme
 computed sum of n nonzero products is within n u sum |terms| of the exact one in any order
 of the additions (u = eps / 2; Higham, "Accuracy and Stability of Numerical Algorithms",
 2002, 3.1), so each computed upper backup is raised, and each lower one lowered, by a bound
-of that form on its rounding (:func:`_slack`, :func:`_sawtooth_slack`), with n the nonzero
+of that form on its rounding (:func:`_slack`, :func:`_sawtooth_parts`), with n the nonzero
 terms it can add (a row's successors, a belief's support, the observations). The bounds'
 fixed points move by such a slack over 1 - gamma, which in float32 can exceed a small
 ``tol``; :attr:`POMDPSolution.rounding` says how much of the gap at b_0 that accounts for.
@@ -202,9 +202,10 @@ class POMDPSolution:
       upper: [] the sawtooth upper bound at b_0, >= V*(b_0).
       discount, tol: [] as given.
       converged: [] bool, ``upper - lower <= tol``.
-      rounding: [] about how much of ``upper - lower`` float rounding alone accounts for
-        (the slacks of the bounds at b_0, :func:`_slack`; the upper one's over 1 - gamma, as
-        if every belief's were b_0's); a ``tol`` below it cannot be certified in this dtype.
+      rounding: [] the part of ``upper - lower`` that float rounding's allowances at b_0
+        itself account for (the controller's evaluation along its start node's links, the
+        sawtooth's and one upper backup's; the raises of the beliefs those read add more). A
+        ``tol`` at or below it cannot be certified in this dtype: the solver stops there.
       backups: [] int32 point-based backups of the lower bound (one per belief per sweep).
       expansions: [] int32 sweeps whose expansion wrote a row of the set (a new belief, or
         with ``expansion="gap"`` one replacing an old belief in a full set).
@@ -289,15 +290,16 @@ def _nonzeros(array: jax.Array, axis=-1) -> jax.Array:
 def _slack(pomdp: POMDP, terms, largest: jax.Array, reward=None) -> jax.Array:
     """A bound on the rounding of one computed backup R(s, a) + gamma sum_s' P(s' | s, a)
     f(s'), where f(s') is itself a sum of ``terms`` products of probabilities and values at
-    most ``largest`` in magnitude (0 for a plain expectation): (n + terms + 8) u (|R| +
+    most ``largest`` in magnitude (0 for a plain expectation): (n + terms + 4) u (|R| +
     gamma largest), n the nonzero successors of a row (``terms_per_row``), |R| ``reward``
-    (any shape; default max |R|). The 8 counts the products, the discount, the reward's
-    addition and the raise itself."""
+    (any shape; default max |R|). Each sum of m products is within m u of its terms'
+    magnitudes; the 4 counts the discount's product, the reward's addition, the raise's own
+    addition and one u for the second-order terms."""
     mdp = pomdp.mdp
     dtype = mdp.reward.dtype
     row_terms = solvers._terms_per_row(mdp).astype(dtype) + jnp.asarray(terms, dtype)
     reward = jnp.max(jnp.abs(mdp.reward)) if reward is None else reward
-    return (row_terms + 8) * _unit(dtype) * (reward + mdp.discount * largest)
+    return (row_terms + 4) * _unit(dtype) * (reward + mdp.discount * largest)
 
 
 def _dot_slack(weights: jax.Array, vectors: jax.Array, mask: jax.Array) -> jax.Array:
@@ -564,86 +566,82 @@ def sawtooth(
 
     from upper bounds ``corners [S]`` c at the corners and ``values [N]`` v at ``beliefs
     [N, S]`` (``mask [N]`` the points in use), raised by a bound on its rounding
-    (:func:`_sawtooth_slack`)."""
+    (:func:`_sawtooth_parts`)."""
+    computed, slack, _ = _sawtooth_parts(weights, beliefs, values, mask, corners)
+    return computed + slack
+
+
+def _sawtooth_parts(weights, beliefs, values, mask, corners):
+    """(U [], slack [], lipschitz []): the computed sawtooth value at ``weights`` (as in
+    :func:`sawtooth`), a bound on its rounding, and L with |U(w') - U(w)| <= eta L for any
+    w' within relative eta of w entrywise.
+
+    With u = eps / 2 and n(x) the nonzero entries of x: w . c is within n(w) u (w . |c|),
+    b_i . c within n(b_i) u (b_i . |c|), and phi_i, the difference d_i = v_i - b_i . c and
+    the product round once each, so a drop phi_i d_i is within phi_i u (n(b_i) (b_i . |c|)
+    + 3 |d_i|); the minimum is within the largest of those, the sum within u |U|. The +1s
+    and the spare |d_i| and |U| cover the second-order terms and the raise's own rounding.
+    Moving w by relative eta moves w . c by at most eta (w . |c|) and each phi_i by eta
+    phi_i, hence L = w . |c| + max_i phi_i (|d_i| + b_i . |c|)."""
+    magnitudes = jnp.abs(corners)
     base = jnp.dot(weights, corners, precision=HIGHEST)
+    base_size = jnp.dot(weights, magnitudes, precision=HIGHEST)
     support = beliefs > 0
     ratios = jnp.where(support, weights[None] / jnp.where(support, beliefs, 1.0), jnp.inf)
     phi = jnp.min(ratios, axis=-1)  # [N]
-    drops = phi * (values - jnp.matmul(beliefs, corners, precision=HIGHEST))
-    drops = jnp.where(mask & jnp.isfinite(phi), drops, 0.0)
+    differences = values - jnp.matmul(beliefs, corners, precision=HIGHEST)
+    point_sizes = jnp.matmul(beliefs, magnitudes, precision=HIGHEST)  # [N] b_i . |c|
+    valid = mask & jnp.isfinite(phi)
+    drops = jnp.where(valid, phi * differences, 0.0)
     computed = base + jnp.minimum(0.0, jnp.min(drops))
-    return computed + _sawtooth_slack(weights, beliefs, values, mask, corners, computed)
-
-
-def _sawtooth_scale(values, mask, corners) -> jax.Array:
-    """[] 2 max |c| + max |v|: at most that times |w|_1 bounds |U(w)| and each drop's
-    phi_i |v_i - b_i . c| (phi_i <= |w|_1 as b_i sums to 1)."""
-    largest = jnp.max(jnp.where(mask, jnp.abs(values), 0.0))
-    return 2.0 * jnp.max(jnp.abs(corners)) + largest
-
-
-def _sawtooth_slack(weights, beliefs, values, mask, corners, computed) -> jax.Array:
-    """[] a bound on the rounding of a computed sawtooth value ``computed`` at ``weights``:
-    w . c adds the nonzero weights' products, b_i . c the point's support's, and phi_i, the
-    difference and the product round once each, so (nonzero weights + largest support + 8)
-    u (|w|_1 (2 max |c| + max |v|) + |U|) bounds it."""
-    support = jnp.max(jnp.where(mask, _nonzeros(beliefs), 0.0))
-    terms = _nonzeros(weights) + support + 8
-    scale = jnp.sum(jnp.abs(weights)) * _sawtooth_scale(values, mask, corners)
-    return terms * _unit(weights.dtype) * (scale + jnp.abs(computed))
+    point_terms = jnp.sum(support, axis=-1).astype(weights.dtype) + 1
+    drop_error = phi * (point_terms * point_sizes + 4.0 * jnp.abs(differences))
+    drop_error = jnp.max(jnp.where(valid, drop_error, 0.0))
+    unit = _unit(weights.dtype)
+    slack = unit * ((_nonzeros(weights) + 1) * base_size + drop_error + 2.0 * jnp.abs(computed))
+    reach = jnp.where(valid, phi * (jnp.abs(differences) + point_sizes), 0.0)
+    return computed, slack, base_size + jnp.max(reach)
 
 
 def _at_corners(beliefs: jax.Array, corners: jax.Array) -> jax.Array:
     """[K] upper bounds beliefs[k] . c from upper bounds ``corners [S]`` c on V* at the
-    corners (``beliefs [K, S]``), raised by the products' rounding."""
+    corners (``beliefs [K, S]``), raised by the products' rounding, (n(b) + 2) u (b . |c|)."""
     values = jnp.matmul(beliefs, corners, precision=HIGHEST)
-    largest = jnp.max(jnp.abs(corners))
-    terms = _nonzeros(beliefs) + 4
-    return values + terms * _unit(values.dtype) * jnp.sum(jnp.abs(beliefs), -1) * largest
+    sizes = jnp.matmul(beliefs, jnp.abs(corners), precision=HIGHEST)
+    return values + (_nonzeros(beliefs) + 2) * _unit(values.dtype) * sizes
 
 
 def _upper_backup(pomdp, chains, beliefs, values, mask, corners, belief) -> jax.Array:
     """[] max_a R(b, a) + gamma sum_o U(P(., o | b, a)): the backup of the sawtooth bound
     at ``belief [S]``, itself an upper bound on V*(b), raised by its rounding
-    (:func:`_upper_backup_slack`)."""
+    (:func:`_upper_q_values`)."""
     return jnp.max(_upper_q_values(pomdp, chains, beliefs, values, mask, corners, belief)[0])
 
 
 def _upper_q_values(pomdp, chains, beliefs, values, mask, corners, belief):
-    """(q [A], slack [A]): R(b, a) + gamma sum_o U(P(., o | b, a)) each raised by its
-    rounding ``slack`` (:func:`_upper_backup_slack`): upper bounds on the Q-values of
-    ``belief [S]``."""
+    """(q [A], slack [A]): R(b, a) + gamma sum_o U(P(., o | b, a)) each raised by a bound
+    on its rounding, ``slack``: upper bounds on the Q-values of ``belief [S]``.
+
+    The weights w_{a, o} = O(o | ., a) sum_s b(s) P(. | s, a) each add at most n(b) nonzero
+    products, so they are within relative eta = (n(b) + 2) u of the exact ones, and U moves
+    by at most eta L_{a, o} (:func:`_sawtooth_parts`); the sawtooth values are raised for
+    their own rounding. b . R(., a) is within n(b) u (b . |R(., a)|); the sum over o adds O
+    terms, and the discount and the addition round once each."""
     mdp = pomdp.mdp
     joints = _successor_joints(pomdp, chains, belief)  # [A, O, S']
     flat = joints.reshape(-1, joints.shape[-1])
-    future = jax.vmap(lambda w: sawtooth(w, beliefs, values, mask, corners))(flat)
-    future = future.reshape(joints.shape[:2])  # [A, O]
+    parts = jax.vmap(lambda w: _sawtooth_parts(w, beliefs, values, mask, corners))(flat)
+    computed, raises, lipschitz = (part.reshape(joints.shape[:2]) for part in parts)  # [A, O]
+    future = computed + raises
     live = jnp.where(mdp.terminal, 0.0, belief)
     q_values = jnp.matmul(live, mdp.reward, precision=HIGHEST) + mdp.discount * future.sum(1)
-    slack = _upper_backup_slack(pomdp, live, future, q_values, values, mask, corners)
-    return q_values + slack, slack
-
-
-def _upper_backup_slack(pomdp, live, future, q_values, values, mask, corners) -> jax.Array:
-    """[A] a bound on the rounding of the computed ``q_values [A]`` = b . R(., a) + gamma
-    sum_o U(w_{a, o}) at the live belief ``live [S]``, where ``future [A, O]`` are the
-    sawtooth values (each already raised for its own rounding) at the computed weights
-    w_{a, o} = O(o | ., a) sum_s b(s) P(. | s, a).
-
-    Each weight adds at most the belief's nonzero entries, so it is within (support + 2) u
-    of the exact one relatively; U moves by at most that times |w|_1 (2 max |c| + max |v|)
-    (:func:`_sawtooth_scale`), and the weights of the O observations sum to at most |b|_1.
-    b . R adds the support's products, the sum over o adds O terms, the discount and the
-    addition round once each."""
     unit = _unit(q_values.dtype)
     support = _nonzeros(live)
-    mass = jnp.sum(jnp.abs(live))
-    reward = jnp.max(jnp.abs(pomdp.mdp.reward), axis=0)  # [A], each action's own
-    scale = reward + pomdp.mdp.discount * _sawtooth_scale(values, mask, corners)
-    weights = (support + 8) * unit * mass * scale
-    sums = (pomdp.num_observations + 4) * unit
-    sums = sums * (pomdp.mdp.discount * jnp.sum(jnp.abs(future), 1) + jnp.abs(q_values))
-    return weights + sums
+    rewards = jnp.matmul(jnp.abs(live), jnp.abs(mdp.reward), precision=HIGHEST)  # [A]
+    weights = (support + 2) * unit * mdp.discount * lipschitz.sum(1)
+    sums = (pomdp.num_observations + 1) * unit * mdp.discount * jnp.abs(future).sum(1)
+    slack = weights + (support + 1) * unit * rewards + sums + 2.0 * unit * jnp.abs(q_values)
+    return q_values + slack, slack
 
 
 # -- the belief set ----------------------------------------------------------------------
@@ -1413,7 +1411,7 @@ def _point_based(
         # Sweep until the vectors' gap at b_0 is within tol (after at least
         # sweeps_per_expansion more sweeps on a second pass: the vectors' gap already was),
         # then build and evaluate the controller; again while its gap is wider than tol.
-        carry, _, first = outer
+        carry, _, first, _ = outer
         least = jnp.where(first, 0, carry[9] + sweeps_per_expansion)
 
         def keep_going(carry):
@@ -1421,25 +1419,27 @@ def _point_based(
             return ((upper - lower > tol) | (iteration < least)) & (iteration < max_iterations)
 
         carry = jax.lax.while_loop(keep_going, body, carry)
-        return carry, certify(carry), jnp.zeros((), bool)
+        controller = certify(carry)
+        return carry, controller, jnp.zeros((), bool), rounding_at_start(carry, controller)
 
     def rounding_at_start(carry, controller):
-        # The slacks at b_0: the controller's evaluation's over 1 - gamma and its products'
-        # (lower); one raised upper backup's over 1 - gamma (where the raised backups' fixed
-        # point sits were every belief's slack b_0's) and the sawtooth's (upper).
+        # The allowances at b_0 itself: the controller's evaluation's rounding along the
+        # start node's links and its products' (lower), the sawtooth's and one upper
+        # backup's (upper; the raises of the beliefs it reads come on top).
         beliefs, belief_mask, upper_values, corners = carry[2:6]
         upper_set = (beliefs, upper_values, belief_mask, corners)
         lower = controller.rounding[controller.start(initial)]
         lower = lower + _dot_slack(initial, controller.node_values, controller.mask)
         q_values, slack = _upper_q_values(pomdp, chains, *upper_set, initial)
-        upper = slack[jnp.argmax(q_values)] / (1.0 - mdp.discount)
-        upper = upper + _sawtooth_slack(initial, *upper_set, carry[8])
+        upper = slack[jnp.argmax(q_values)] + _sawtooth_parts(initial, *upper_set)[1]
         return lower + upper
 
     def not_certified(outer):
-        carry, controller, first = outer
+        carry, controller, first, rounding = outer
         gap = carry[8] - controller.values(initial)
-        return first | ((gap > tol) & (carry[9] < max_iterations))
+        # The certified gap is the computed one plus these allowances: where they reach tol
+        # alone, more sweeps cannot certify it.
+        return first | ((gap > tol) & (carry[9] < max_iterations) & (rounding < tol))
 
     lower, upper = bounds_at_start(policy, beliefs, belief_mask, upper_values, corners)
     zero = jnp.zeros((), jnp.int32)
@@ -1448,14 +1448,13 @@ def _point_based(
     seen = jnp.zeros((max_beliefs,), jnp.int32)  # the sweep each row was last on a trial path
     carry = (*carry, zero, zero, zero, pool, current, seen)
     placeholder = jax.tree.map(jnp.zeros_like, jax.eval_shape(certify, carry))
-    carry, controller, _ = jax.lax.while_loop(
-        not_certified, sweeps_then_certify, (carry, placeholder, jnp.ones((), bool))
-    )
+    start = (carry, placeholder, jnp.ones((), bool), jnp.zeros((), initial.dtype))
+    carry, controller, _, rounding = jax.lax.while_loop(not_certified, sweeps_then_certify, start)
     policy, points, beliefs, belief_mask, upper_values, corners, _, _, upper = carry[:9]
     iterations, backups, expansions = carry[9:12]
     lower = controller.values(initial)
     return POMDPSolution(
-        rounding=rounding_at_start(carry, controller),
+        rounding=rounding,
         alpha=policy.alpha,
         action=policy.action,
         mask=policy.mask,

@@ -77,17 +77,19 @@ def test_exact_oracle_on_tiger_is_a_tight_certified_value(tiger_exact):
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_point_based_bounds_bracket_the_exact_tiger_value_within_1e_3(solver, tiger64_exact, x64):
-    # float64: float32's rounding alone accounts for about 0.02 of Tiger's gap (rewards of
-    # 100 over 1 - gamma = 0.05), so it cannot certify tol 1e-4 (the test below).
-    solution = solver(tiger(), tol=1e-4, max_beliefs=64)
-    exact_low = tiger64_exact.initial
-    exact_high = tiger64_exact.initial + tiger64_exact.error_bound
+def test_point_based_bounds_bracket_the_exact_tiger_value_within_5e_3(solver, tiger_exact):
+    # float32: its rounding alone accounts for about 1e-3 of Tiger's gap (rewards of 100
+    # over 1 - gamma = 0.05), so 5e-3 is certified and 1e-3 is not (the float64 test below
+    # certifies 1e-4).
+    solution = solver(tiger(), tol=5e-3, max_beliefs=64)
+    exact_low = tiger_exact.initial
+    exact_high = tiger_exact.initial + tiger_exact.error_bound
     assert float(solution.lower) <= exact_high
     assert float(solution.upper) >= exact_low
-    assert abs(float(solution.lower) - exact_low) <= 1e-3
-    assert abs(float(solution.upper) - exact_low) <= 1e-3
+    assert abs(float(solution.lower) - exact_low) <= 5e-3
+    assert abs(float(solution.upper) - exact_low) <= 5e-3
     assert bool(solution.converged)
+    assert float(solution.rounding) < 5e-3
     assert int(solution.backups) > 0 and int(solution.expansions) > 0
 
 
@@ -104,19 +106,20 @@ def test_float32_bounds_carry_their_rounding_and_refuse_a_tol_it_cannot_certify(
         base.observation,
     )
     with pytest.warns(RuntimeWarning, match="float32 rounding cannot certify tol=1 "):
-        solution = solver(pomdp, tol=1.0, max_beliefs=64, max_iterations=100)
+        solution = solver(pomdp, tol=1.0, max_beliefs=64)
     assert float(solution.lower) <= 1000.0 * (tiger_exact.initial + tiger_exact.error_bound)
     assert float(solution.upper) >= 1000.0 * tiger_exact.initial
-    # Rounding alone accounts for more than tol, so converged is False however many sweeps
-    # run, and most of the gap is rounding's.
+    # Rounding's allowances at b_0 alone exceed tol, so converged is False however many
+    # sweeps run: the solver stops at its first certification, long before max_iterations.
     assert float(solution.rounding) >= 1.0 and not bool(solution.converged)
-    assert float(solution.gap) <= 2.0 * float(solution.rounding)
+    assert float(solution.gap) <= 4.0 * float(solution.rounding)
+    assert int(solution.iterations) < 1000
 
 
 def test_gap_driven_trials_close_tiger_s_gap_with_room_for_four_beliefs(tiger64_exact, x64):
     # Trials visit more beliefs than the set holds, so a full set replaces the rows longest
     # off the trials' paths (more rows written than there are rows); the bounds still meet
-    # at the exact value.
+    # at the exact value, within 1e-4 in float64.
     solution = pbvi(tiger(), tol=1e-4, max_beliefs=4, expansion="gap")
     assert bool(solution.converged) and int(solution.expansions) > 4
     assert float(solution.lower) <= tiger64_exact.initial + tiger64_exact.error_bound

@@ -106,7 +106,7 @@ PROBLEMS = {
 
 # The larger problems' (max_beliefs, sweeps, episodes) on a GPU, where sweeps are cheap
 # enough for more beliefs and sweeps than the CPU's (each row records its sizes).
-GPU_SIZES = {"Tag": (2048, 200, 10**4), "RockSample(7,8)": (1024, 100, 2000)}
+GPU_SIZES = {"Tag": (2048, 200, 10**4), "RockSample(7,8)": (768, 100, 2000)}
 
 # problem: [(solver, reward, seconds, hardware, source)], a value only with the source it
 # was read in (paper, table, and where it was read). None found: see SEARCHED.

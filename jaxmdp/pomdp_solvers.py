@@ -156,10 +156,11 @@ class Bound:
       discount, tol: [] as given.
       iterations: [] int32 sweeps done.
       residual: [] sup-norm change of the last sweep.
-      converged: [] bool, gamma / (1 - gamma) residual <= tol (within tol of the bound's
-        fixed point). Every sweep's vectors are a valid bound, converged or not,
-        float rounding included (each computed sweep is moved outward by a bound on its
-        rounding), and so is ``initial``.
+      converged: [] bool, the vectors are within tol of the exact operator's fixed point
+        (for QMDP the MDP's Q*), float rounding included: (gamma residual + 2 shift) /
+        (1 - gamma) <= tol, shift the last sweep's outward move. Every sweep's vectors are
+        a valid bound, converged or not, float rounding included (each computed sweep is
+        moved outward by a bound on its rounding), and so is ``initial``.
     """
 
     alpha: jax.Array
@@ -347,24 +348,30 @@ def _start_values(pomdp: POMDP, upper: bool) -> jax.Array:
 
 
 def _iterate(sweep, start, discount, tol, max_iterations):
-    """Runs ``sweep`` from ``start`` until gamma / (1 - gamma) ||change|| <= tol or
-    ``max_iterations``: (values, iterations, residual, converged)."""
+    """Runs ``sweep`` (``values -> (new, shift)``: a backup moved outward by ``shift``, a
+    bound on its rounding) from ``start`` until gamma / (1 - gamma) ||change|| <= tol or
+    ``max_iterations``: (values, iterations, residual, converged).
+
+    The computed sweep is within 2 |shift| of the exact operator H (the shift plus the
+    rounding it bounds), so ||V - V*|| <= (gamma ||change|| + 2 max |shift|) / (1 - gamma)
+    for H's fixed point V*; ``converged`` says that is at most tol (4 u more for the
+    computed change and this arithmetic)."""
     threshold = tol * (1.0 - discount) / jnp.maximum(discount, 1e-30)
 
     def keep_going(carry):
-        _, iteration, residual = carry
+        _, iteration, residual, _ = carry
         return (residual > threshold) & (iteration < max_iterations)
 
     def body(carry):
-        values, iteration, _ = carry
-        new = sweep(values)
-        return new, iteration + 1, jnp.max(jnp.abs(new - values))
+        values, iteration, _, _ = carry
+        new, shift = sweep(values)
+        return new, iteration + 1, jnp.max(jnp.abs(new - values)), jnp.max(jnp.abs(shift))
 
     inf = jnp.asarray(jnp.inf, start.dtype)
-    values, iterations, residual = jax.lax.while_loop(
-        keep_going, body, (start, jnp.zeros((), jnp.int32), inf)
-    )
-    return values, iterations, residual, residual <= threshold
+    first = (start, jnp.zeros((), jnp.int32), inf, jnp.zeros((), start.dtype))
+    values, iterations, residual, shift = jax.lax.while_loop(keep_going, body, first)
+    error = (discount * residual + 2.0 * shift) / (1.0 - discount)
+    return values, iterations, residual, error * (1.0 + 4.0 * _unit(start.dtype)) <= tol
 
 
 def _bound(pomdp, alpha, iterations, residual, converged, tol, upper: bool) -> Bound:
@@ -403,8 +410,9 @@ def _qmdp(pomdp: POMDP, tol, max_iterations: int) -> Bound:
     def sweep(q_values):  # [S, A]
         values = jnp.where(mdp.terminal, 0.0, jnp.max(q_values, axis=1))
         backed_up = mdp.reward + mdp.discount * mdp.expect(values)
-        backed_up = backed_up + _slack(pomdp, 0, jnp.max(jnp.abs(values)), jnp.abs(mdp.reward))
-        return jnp.where(mdp.terminal[:, None], 0.0, backed_up)
+        shift = _slack(pomdp, 0, jnp.max(jnp.abs(values)), jnp.abs(mdp.reward))
+        shift = jnp.where(mdp.terminal[:, None], 0.0, shift)
+        return jnp.where(mdp.terminal[:, None], 0.0, backed_up + shift), shift
 
     return _q_value_bound(pomdp, sweep, tol, max_iterations)
 
@@ -418,7 +426,8 @@ def qmdp(pomdp: POMDP, *, tol: float = 1e-6, max_iterations: int = 100_000) -> B
 
     Args:
       pomdp: the POMDP (discount < 1).
-      tol: stop when gamma / (1 - gamma) times the last change is at most tol.
+      tol: stop when gamma / (1 - gamma) times the last change is at most tol
+        (``converged``: within tol of the fixed point, rounding included).
       max_iterations: the most sweeps.
 
     Returns:
@@ -447,8 +456,9 @@ def _fast_informed_bound(pomdp: POMDP, tol, max_iterations: int) -> Bound:
             chains, observation, mdp.reward, live
         )
         largest = jnp.max(jnp.abs(live))
-        backed_up = backed_up + _slack(pomdp, pomdp.num_observations, largest, jnp.abs(mdp.reward))
-        return jnp.where(mdp.terminal[:, None], 0.0, backed_up)
+        shift = _slack(pomdp, pomdp.num_observations, largest, jnp.abs(mdp.reward))
+        shift = jnp.where(mdp.terminal[:, None], 0.0, shift)
+        return jnp.where(mdp.terminal[:, None], 0.0, backed_up + shift), shift
 
     return _q_value_bound(pomdp, sweep, tol, max_iterations)
 
@@ -480,8 +490,9 @@ def _blind_policy_bound(pomdp: POMDP, tol, max_iterations: int) -> Bound:
         # Each action's own rewards and values: repeating a reaches only alpha[a].
         reward = jnp.max(jnp.abs(mdp.reward.T), axis=1, keepdims=True)
         largest = jnp.max(jnp.abs(live), axis=1, keepdims=True)
-        backed_up = mdp.reward.T + mdp.discount * expected - _slack(pomdp, 0, largest, reward)
-        return jnp.where(mdp.terminal[None], 0.0, backed_up)
+        shift = jnp.where(mdp.terminal[None], 0.0, _slack(pomdp, 0, largest, reward))
+        backed_up = mdp.reward.T + mdp.discount * expected - shift
+        return jnp.where(mdp.terminal[None], 0.0, backed_up), shift
 
     start = jnp.where(mdp.terminal[None], 0.0, _start_values(pomdp, upper=False))
     start = jnp.broadcast_to(start, mdp.reward.T.shape).astype(mdp.reward.dtype)
@@ -594,7 +605,7 @@ def _sawtooth_parts(weights, beliefs, values, mask, corners):
     valid = mask & jnp.isfinite(phi)
     drops = jnp.where(valid, phi * differences, 0.0)
     computed = base + jnp.minimum(0.0, jnp.min(drops))
-    point_terms = jnp.sum(support, axis=-1).astype(weights.dtype) + 1
+    point_terms = _nonzeros(beliefs) + 1
     drop_error = phi * (point_terms * point_sizes + 4.0 * jnp.abs(differences))
     drop_error = jnp.max(jnp.where(valid, drop_error, 0.0))
     unit = _unit(weights.dtype)
@@ -1045,8 +1056,8 @@ def _node_rounding(pomdp, reward, values, change, successor, mask) -> jax.Array:
     delta = jnp.where(mask, _slack(pomdp, pomdp.num_observations, successors, node_reward), 0)
 
     def keep_going(carry):
-        _, change, iteration = carry
-        return change & (iteration < NODE_ROUNDING_SWEEPS)
+        _, moved, iteration = carry
+        return moved & (iteration < NODE_ROUNDING_SWEEPS)
 
     def body(carry):
         bound, _, iteration = carry
@@ -1468,7 +1479,8 @@ def _point_based(
         upper=upper,
         discount=mdp.discount,
         tol=jnp.asarray(tol, initial.dtype),
-        converged=upper - lower <= tol,
+        # The computed difference is within u of the exact one.
+        converged=(upper - lower) * (1.0 + 4.0 * _unit(initial.dtype)) <= tol,
         backups=backups,
         expansions=expansions,
         iterations=iterations,

@@ -69,6 +69,20 @@ def test_tiger_bounds_match_their_closed_forms():
     assert -20.0 * (1 + 1e-4) <= float(blind_policy_bound(tiger()).initial) <= -20.0
 
 
+def test_a_bound_is_converged_only_where_its_rounding_allows_tol(x64):
+    # Tiger's QMDP at b_0 is 189 (above). Its sweeps stop where their change vanishes, but
+    # in float32 each is moved outward by its rounding (about 1e-4 here, over 1 - gamma):
+    # tol 1e-6 is not certified there (it was, with the value 2e-3 off); float64 certifies
+    # it, and a float32 tol above the shift's carry is certified and holds.
+    with jax.enable_x64(False):
+        float32 = tiger()
+        assert not bool(qmdp(float32, tol=1e-6).converged)
+        loose = qmdp(float32, tol=1e-2)
+    assert bool(loose.converged) and abs(float(loose.initial) - 189.0) <= 1e-2
+    tight = qmdp(tiger(), tol=1e-6)
+    assert bool(tight.converged) and abs(float(tight.initial) - 189.0) <= 1e-6
+
+
 def test_exact_oracle_on_tiger_is_a_tight_certified_value(tiger_exact):
     assert tiger_exact.error_bound <= 1e-4
     # It lies between the blind and fast informed bounds and has few vectors.

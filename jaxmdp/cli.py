@@ -150,7 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--progress",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="the solver's progress bar on stderr (default: on when S*A >= 1e5)",
+        help="the solver's progress bar on stderr (default: on when S*A >= 1e5; a .pomdp "
+        "file: when max-beliefs*S*A*O >= 1e6)",
     )
     solve.add_argument("--float32", action="store_true", help="solve in float32 (default float64)")
     solve.set_defaults(handler=_solve)

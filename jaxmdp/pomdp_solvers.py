@@ -56,7 +56,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmdp import arguments, solvers
+from jaxmdp import arguments, progress, solvers
 from jaxmdp.mdp import is_concrete
 from jaxmdp.pomdp import POMDP, belief_update
 from jaxmdp.pytree import pytree_dataclass
@@ -1275,6 +1275,7 @@ def _every(period: int, sweep, update, current):
         "plan_memory",
         "descents",
         "max_depth",
+        "progress_every",
     ),
 )
 def _point_based(
@@ -1295,6 +1296,7 @@ def _point_based(
     plan_memory: int,
     descents: int,
     max_depth: int,
+    progress_every: int | None,
 ):
     mdp = pomdp.mdp
     num_states = mdp.num_states
@@ -1409,6 +1411,8 @@ def _point_based(
         )
         expansions = expansions + added.astype(jnp.int32)
         lower, upper = bounds_at_start(policy, beliefs, belief_mask, upper_values, corners)
+        if progress_every is not None:
+            report(iteration + 1, max_iterations)
         state = (policy, points, beliefs, belief_mask, upper_values, corners, key, lower, upper)
         return (*state, iteration + 1, backups, expansions, pool, current, seen)
 
@@ -1452,6 +1456,8 @@ def _point_based(
         # alone, more sweeps cannot certify it.
         return first | ((gap > tol) & (carry[9] < max_iterations) & (rounding < tol))
 
+    if progress_every is not None:  # sweeps, counted across the certification passes
+        report, finish = progress.counter(progress_every, desc=method)
     lower, upper = bounds_at_start(policy, beliefs, belief_mask, upper_values, corners)
     zero = jnp.zeros((), jnp.int32)
     points = jnp.zeros((max_beliefs,), jnp.int32)
@@ -1463,6 +1469,8 @@ def _point_based(
     carry, controller, _, rounding = jax.lax.while_loop(not_certified, sweeps_then_certify, start)
     policy, points, beliefs, belief_mask, upper_values, corners, _, _, upper = carry[:9]
     iterations, backups, expansions = carry[9:12]
+    if progress_every is not None:
+        finish(iterations, max_iterations)
     lower = controller.values(initial)
     return POMDPSolution(
         rounding=rounding,
@@ -1515,8 +1523,10 @@ def _point_based_solver(method: str):
         key: jax.Array | None = None,
         bound_iterations: int = 10_000,
         plan_memory: int = PLAN_MEMORY,
+        progress_every: int | None = None,
     ) -> POMDPSolution:
         _check_pomdp(pomdp, tol)
+        arguments.check_optional_positive_int("progress_every", progress_every)
         if expansion not in EXPANSIONS:
             raise ValueError(f"expansion is {expansion!r}, expected one of {EXPANSIONS}")
         if sweeps_per_expansion is None:
@@ -1560,6 +1570,7 @@ def _point_based_solver(method: str):
             plan_memory=int(plan_memory),
             descents=int(descents),
             max_depth=int(max_depth),
+            progress_every=None if progress_every is None else int(progress_every),
         )
         _warn_if_uncertified(method, solution, int(max_iterations))
         return solution
@@ -1631,6 +1642,9 @@ _ARGS_DOC = """
       plan_memory: the controller's pool holds ``plan_memory * max_beliefs`` vectors (at
         least 2: the vectors and the next sweep's), ``plan_memory * max_beliefs * S`` floats,
         and its evaluation sweeps that many nodes.
+      progress_every: report the sweeps (a tqdm bar, :mod:`jaxmdp.progress`) every this
+        many (static); None (default): no reports. The bar counts up to ``max_iterations``
+        and closes at the sweep the solve stopped at.
 
     Returns:
       a :class:`POMDPSolution`; ``lower <= V*(b_0) <= upper``, and ``lower`` is at most the

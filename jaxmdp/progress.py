@@ -2,9 +2,10 @@
 
 :func:`scan` is ``jax.lax.scan`` (and :func:`while_loop` is ``jax.lax.while_loop``, the
 solvers' ``progress_every=``) plus a report every ``every`` iterations (off when ``every``
-is None, the default everywhere in jaxmdp). Under ``jit`` the callback runs on the host
-while the device keeps going (unordered effects), so a bar costs one host round trip per
-report, not per step.
+is None, the default everywhere in jaxmdp); :func:`counter` reports a count a loop keeps
+itself (the point-based POMDP solvers' sweeps, counted across their nested loops). Under
+``jit`` the callback runs on the host while the device keeps going (unordered effects), so a
+bar costs one host round trip per report, not per step.
 
 Under ``vmap`` (or a sweep) a batch makes ONE report per reporting step for the whole batch,
 and one bar, not one per member: the report is a ``custom_vmap`` whose batching rule reports
@@ -177,30 +178,47 @@ def while_loop(
     """
     if every is None:
         return jax.lax.while_loop(cond_fun, body_fun, init_val)
-    if every < 1:
-        raise ValueError(f"every is {every}, expected a positive number of iterations or None")
-    if reporter is None:
-        reporter = TqdmReporter(desc=desc)
+    report, finish = counter(every, reporter=reporter, desc=desc)
     total = jnp.asarray(0 if total is None else total, jnp.int32)
-
-    def update(done: jax.Array, cap: jax.Array) -> None:
-        reporter.update(int(done), max(int(cap), int(done)))
-
-    report_every = _reporting(update, lambda count, _: count % every == 0)
-    report_end = _reporting(update)
 
     def counted_body(carry):
         inner, count = carry
         inner = body_fun(inner)
         count = count + 1
-        report_every(count, total)
+        report(count, total)
         return inner, count
 
     final, count = jax.lax.while_loop(
         lambda carry: cond_fun(carry[0]), counted_body, (init_val, jnp.zeros((), jnp.int32))
     )
-    report_end(count, count)
+    finish(count, total)
     return final
+
+
+def counter(
+    every: int, *, reporter: Reporter | None = None, desc: str | None = None
+) -> tuple[Callable[[jax.Array, Any], None], Callable[[jax.Array], None]]:
+    """``(report, finish)`` for a loop that keeps its own count (nested loops, a count
+    carried across them): ``report(done, cap)`` in the loop's body reports ``update(done,
+    cap)`` when ``done`` is a multiple of ``every`` (``cap``: the iteration cap, an int or a
+    traced scalar), and ``finish(done, cap)`` after the loop reports ``update(done, done)``
+    (the bar then closes at the count it reached), unless that report closed it already
+    (``done`` a multiple of ``every`` and at the cap). Both report once for a vmapped batch,
+    as :func:`while_loop` does, which is built on them."""
+    if every < 1:
+        raise ValueError(f"every is {every}, expected a positive number of iterations or None")
+    if reporter is None:
+        reporter = TqdmReporter(desc=desc)
+
+    def update(done: jax.Array, cap: jax.Array) -> None:
+        reporter.update(int(done), max(int(cap), int(done)))
+
+    report = _reporting(update, lambda count, _: count % every == 0)
+    finish = _reporting(
+        lambda done, _: reporter.update(int(done), int(done)),
+        lambda done, cap: (done % every != 0) | (done < cap),
+    )
+    return report, finish
 
 
 def num_reports(length: int, every: int | None) -> int:

@@ -2,7 +2,8 @@
 
 ``jaxmdp solve`` takes a registered env name or a model file (``.npz``, the arrays of
 :mod:`jaxmdp.formats`) and treats both alike: float64 unless ``--float32``, the same
-progress rule (a bar on stderr from ``PROGRESS_SIZE`` state-action pairs on), every state
+progress rule (a bar on stderr from ``PROGRESS_SIZE`` state-action pairs on; a ``.pomdp``
+file's from ``POMDP_PROGRESS_SIZE`` belief-state-action-observation entries), every state
 listed up to ``SHOWN_STATES`` states (a grid world of at most ``SHOWN_CELLS`` cells drawn as a
 grid), a summary above, and ``--out`` writing the solution as ``.npz``, ``.json`` or
 ``.csv``. A ``.pomdp`` file (Cassandra's format, :mod:`jaxmdp.pomdp_file`) takes the POMDP
@@ -42,8 +43,13 @@ SHOWN_STATES = 100
 SHOWN_CELLS = 144
 # The progress bar is on by default from this many state-action pairs on (both paths).
 PROGRESS_SIZE = 100_000
-# Loop iterations between two progress reports: sweeps (vi), improvement steps (mpi, pi).
-PROGRESS_EVERY = {"vi": 10, "mpi": 1, "pi": 1}
+# A .pomdp file's bar is on by default from this many entries max_beliefs S A O on (the
+# successor weights of one sweep's backups; Tiger's 256 x 12 run in seconds, Hallway's
+# 256 x 6300 for minutes at the default max_iterations).
+POMDP_PROGRESS_SIZE = 1_000_000
+# Loop iterations between two progress reports: sweeps (vi, pbvi, perseus), improvement steps
+# (mpi, pi).
+PROGRESS_EVERY = {"vi": 10, "mpi": 1, "pi": 1, "pbvi": 10, "perseus": 10}
 
 
 class CommandError(Exception):
@@ -222,8 +228,6 @@ def solve(args: argparse.Namespace) -> int:
         for option, given in (("--param", args.param), ("--plot", args.plot)):
             if given:
                 raise CommandError(f"{option} is not an option of .pomdp files")
-        if args.progress:
-            raise CommandError("--progress: the POMDP solvers draw no progress bar")
         with command_body(args.float32):
             return solve_pomdp(args)
     if is_model_file(args.env):
@@ -345,6 +349,12 @@ def solve_pomdp(args: argparse.Namespace) -> int:
         "max_beliefs": args.max_beliefs or POMDP_MAX_BELIEFS,
         "max_iterations": args.max_iterations or POMDP_MAX_ITERATIONS,
     }
+    show_progress = args.progress
+    if show_progress is None:
+        entries = pomdp.num_states * pomdp.num_actions * pomdp.num_observations
+        show_progress = options["max_beliefs"] * entries >= POMDP_PROGRESS_SIZE
+    if show_progress:
+        options["progress_every"] = PROGRESS_EVERY[args.algorithm]
     try:
         solution = solver(pomdp, **options)
     except ValueError as error:  # a rule of the solvers (every action available, ...)

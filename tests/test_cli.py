@@ -504,6 +504,23 @@ def test_solve_a_pomdp_file_prints_the_bounds_and_writes_the_alpha_vectors(tmp_p
         assert float(saved["lower"]) <= 1.5 + 1e-9 <= float(saved["upper"]) + 2e-9
 
 
+@pytest.mark.parametrize("threshold, shown", [(64, True), (65, False)])
+def test_a_pomdp_file_s_progress_bar_follows_its_rule(
+    threshold, shown, tmp_path, capsys, monkeypatch
+):
+    """The bar of a .pomdp file is on from POMDP_PROGRESS_SIZE entries max_beliefs S A O
+    (here 8 x 2 x 2 x 2 = 64) and draws the solver's sweeps (pbvi's progress_every)."""
+    from jaxmdp import solve_command
+
+    monkeypatch.setattr(solve_command, "POMDP_PROGRESS_SIZE", threshold)
+    model = tmp_path / "two.pomdp"
+    model.write_text(TWO_STATE_POMDP)
+    assert cli.main(["solve", str(model), "--max-beliefs", "8", "--tol", "1e-5"]) == 0
+    captured = capsys.readouterr()
+    assert ("pbvi" in captured.err) == shown, captured.err
+    assert "converged True" in captured.out
+
+
 POMDP_USER_ERRORS = [
     (["--algorithm", "vi"], "--algorithm vi solves MDPs; a .pomdp file takes pbvi or perseus"),
     (["--out", "alpha.csv"], "expected a file name ending in one of .alpha, .json, .npz"),

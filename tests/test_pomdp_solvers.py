@@ -414,6 +414,37 @@ def test_the_bounds_hold_whatever_the_upper_sweeps_period(upper_every, tiger_exa
     assert float(solution.upper) >= tiger_exact.initial
 
 
+def test_progress_reports_the_sweeps_and_closes_where_the_solve_stopped(monkeypatch):
+    # The sweeps are counted across the solver's nested loops (sweeps, then certification):
+    # a report every 10, then one at the sweep it stopped at; the same solve as without.
+    from jaxmdp import progress
+
+    class Counter:
+        def __init__(self):
+            self.calls = []
+
+        def update(self, done, total):
+            self.calls.append((done, total))
+
+    counter = Counter()
+    monkeypatch.setattr(progress, "TqdmReporter", lambda **kwargs: counter)
+    options = dict(tol=1e-2, max_beliefs=16, max_iterations=500)
+    reported = pbvi(tiger(), progress_every=10, **options)
+    sweeps = int(reported.iterations)
+    assert 10 < sweeps < 500
+    expected = [(done, 500) for done in range(10, sweeps + 1, 10)] + [(sweeps, sweeps)]
+    assert counter.calls == expected
+    plain = pbvi(tiger(), **options)
+    assert int(plain.iterations) == sweeps
+    np.testing.assert_allclose(
+        [float(reported.lower), float(reported.upper)],
+        [float(plain.lower), float(plain.upper)],
+        rtol=1e-6,
+    )
+    with pytest.raises(ValueError, match="progress_every is 0"):
+        pbvi(tiger(), progress_every=0)
+
+
 def test_a_controller_s_evaluation_stops_when_its_bracket_stops_narrowing():
     # A three-node controller of Tiger (listen; on each observation open a door, then
     # listen again) with rewards x 1000, evaluated towards a width no sweep reaches (-1): in

@@ -1,5 +1,6 @@
 """jaxmdp.progress: reports from inside jit / vmap, counted through a Reporter."""
 
+import functools
 import inspect
 import io
 
@@ -83,6 +84,19 @@ def test_vmapped_while_loop_reports_once_per_step_for_the_batch():
     jax.effects_barrier()
     assert nested.tolist() == [[7, 12], [23, 3]]
     assert sorted(counter.calls) == [(5, 100), (10, 100), (15, 100), (20, 100), (23, 23)]
+
+
+def test_a_loop_that_stops_at_its_cap_on_a_report_closes_one_bar():
+    """Regression: a loop stopping at its cap on a multiple of every reported (10, 10), which
+    closes the bar, then (10, 10) again at its end, which opened and closed a second one. A
+    loop stopping short of its cap there still closes its bar at its count."""
+    counter = Counter()
+    cond_fun, body_fun = _count_to(10)
+    for cap in (10, 100):
+        loop = functools.partial(progress.while_loop, every=5, total=cap, reporter=counter)
+        assert int(jax.jit(loop, static_argnums=(0, 1))(cond_fun, body_fun, 0)) == 10
+        jax.effects_barrier()
+    assert counter.calls == [(5, 10), (10, 10), (5, 100), (10, 100), (10, 10)]
 
 
 def _four_chain_mdps():

@@ -197,7 +197,7 @@ def while_loop(
 
 def counter(
     every: int, *, reporter: Reporter | None = None, desc: str | None = None
-) -> tuple[Callable[[jax.Array, Any], None], Callable[[jax.Array], None]]:
+) -> tuple[Callable[[jax.Array, Any], None], Callable[[jax.Array, Any], None]]:
     """``(report, finish)`` for a loop that keeps its own count (nested loops, a count
     carried across them): ``report(done, cap)`` in the loop's body reports ``update(done,
     cap)`` when ``done`` is a multiple of ``every`` (``cap``: the iteration cap, an int or a

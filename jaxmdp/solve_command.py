@@ -44,8 +44,8 @@ SHOWN_CELLS = 144
 # The progress bar is on by default from this many state-action pairs on (both paths).
 PROGRESS_SIZE = 100_000
 # A .pomdp file's bar is on by default from this many entries max_beliefs S A O on (the
-# successor weights of one sweep's backups; Tiger's 256 x 12 run in seconds, Hallway's
-# 256 x 6300 for minutes at the default max_iterations).
+# successor weights of one sweep's backups: at the default 256 beliefs Hallway has 1.6e6,
+# Tiger 3072).
 POMDP_PROGRESS_SIZE = 1_000_000
 # Loop iterations between two progress reports: sweeps (vi, pbvi, perseus), improvement steps
 # (mpi, pi).

@@ -132,6 +132,13 @@ def build_parser() -> argparse.ArgumentParser:
         help=".pomdp files: the belief set's and the alpha set's capacity (default 256)",
     )
     solve.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        help=".pomdp files: seconds of solving (compiling not counted), then the bounds "
+        "reached are certified and printed (default: no limit)",
+    )
+    solve.add_argument(
         "--episodes",
         type=int,
         default=None,

@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 import warnings
 from typing import Any
 
@@ -1168,6 +1169,25 @@ def _controller(pomdp, chains, pool, current, policy, beliefs, blind, tol, max_i
 
 
 # -- the point-based solvers -------------------------------------------------------------
+_EPOCH = time.monotonic()
+
+
+def _milliseconds(after: jax.Array) -> jax.Array:
+    """uint32 milliseconds on the host's monotonic clock, modulo 2^32, in the shape of
+    ``after``: a time limit's clock (the uint32 difference of two readings is the time
+    between them, wrapping included, up to 49 days). A host callback of ``after`` (a loop's
+    count): it reads the clock once that is computed, and inside a loop at every iteration,
+    where a callback of nothing could be hoisted out; a pure callback, so it runs in vmapped
+    loops, where effects are not allowed."""
+
+    def read(after):
+        now = int((time.monotonic() - _EPOCH) * 1000) % 2**32
+        return np.full(np.shape(after), now, np.uint32)
+
+    shape = jax.ShapeDtypeStruct(jnp.shape(after), jnp.uint32)
+    return jax.pure_callback(read, shape, after, vmap_method="broadcast_all")
+
+
 def _sweep_pbvi(pomdp, chains, policy, points, beliefs, belief_mask, key, chunk):
     """PBVI's sweep: one backup per belief, kept where it beats the old set there. Returns
     (policy, points [K]: the belief each vector was backed up at, :class:`_Origin`)."""
@@ -1276,6 +1296,7 @@ def _every(period: int, sweep, update, current):
         "descents",
         "max_depth",
         "progress_every",
+        "timed",
     ),
 )
 def _point_based(
@@ -1283,6 +1304,7 @@ def _point_based(
     key,
     tol,
     target_fraction,
+    time_limit,
     *,
     method: str,
     expansion: str,
@@ -1297,6 +1319,7 @@ def _point_based(
     descents: int,
     max_depth: int,
     progress_every: int | None,
+    timed: bool,
 ):
     mdp = pomdp.mdp
     num_states = mdp.num_states
@@ -1431,7 +1454,8 @@ def _point_based(
 
         def keep_going(carry):
             lower, upper, iteration = carry[7:10]
-            return ((upper - lower > tol) | (iteration < least)) & (iteration < max_iterations)
+            going = ((upper - lower > tol) | (iteration < least)) & (iteration < max_iterations)
+            return going & in_time(iteration)
 
         carry = jax.lax.while_loop(keep_going, body, carry)
         controller = certify(carry)
@@ -1454,11 +1478,18 @@ def _point_based(
         gap = carry[8] - controller.values(initial)
         # The certified gap is the computed one plus these allowances: where they reach tol
         # alone, more sweeps cannot certify it.
-        return first | ((gap > tol) & (carry[9] < max_iterations) & (rounding < tol))
+        going = (gap > tol) & (carry[9] < max_iterations) & (rounding < tol)
+        return first | (going & in_time(carry[9]))
+
+    def in_time(iteration):  # [] bool: within time_limit seconds of the start (untimed: True)
+        if not timed:
+            return jnp.ones((), bool)
+        return (_milliseconds(iteration) - started).astype(jnp.float32) < 1000.0 * time_limit
 
     if progress_every is not None:  # sweeps, counted across the certification passes
         report, finish = progress.counter(progress_every, desc=method)
     lower, upper = bounds_at_start(policy, beliefs, belief_mask, upper_values, corners)
+    started = _milliseconds(lower) if timed else None  # the clock at the start's bounds
     zero = jnp.zeros((), jnp.int32)
     points = jnp.zeros((max_beliefs,), jnp.int32)
     carry = (policy, points, beliefs, belief_mask, upper_values, corners, key, lower, upper)
@@ -1524,9 +1555,11 @@ def _point_based_solver(method: str):
         bound_iterations: int = 10_000,
         plan_memory: int = PLAN_MEMORY,
         progress_every: int | None = None,
+        time_limit: float | None = None,
     ) -> POMDPSolution:
         _check_pomdp(pomdp, tol)
         arguments.check_optional_positive_int("progress_every", progress_every)
+        _check_time_limit(time_limit)
         if expansion not in EXPANSIONS:
             raise ValueError(f"expansion is {expansion!r}, expected one of {EXPANSIONS}")
         if sweeps_per_expansion is None:
@@ -1558,6 +1591,7 @@ def _point_based_solver(method: str):
             key,
             tol,
             target_fraction,
+            jnp.inf if time_limit is None else time_limit,
             method=method,
             expansion=expansion,
             max_beliefs=int(max_beliefs),
@@ -1571,14 +1605,28 @@ def _point_based_solver(method: str):
             descents=int(descents),
             max_depth=int(max_depth),
             progress_every=None if progress_every is None else int(progress_every),
+            timed=time_limit is not None,
         )
-        _warn_if_uncertified(method, solution, int(max_iterations))
+        _warn_if_uncertified(method, solution, int(max_iterations), time_limit)
         return solution
 
     return solve
 
 
-def _warn_if_uncertified(name: str, solution: POMDPSolution, max_iterations: int) -> None:
+def _check_time_limit(time_limit: Any) -> None:
+    """None or a concrete positive number of seconds (a traced one is taken as it is)."""
+    if time_limit is None or not is_concrete(time_limit):
+        return
+    value = np.asarray(time_limit)
+    if isinstance(time_limit, bool) or value.dtype.kind not in "iuf" or value.ndim or not value > 0:
+        raise ValueError(
+            f"time_limit is {time_limit!r}, expected a positive number of seconds or None"
+        )
+
+
+def _warn_if_uncertified(
+    name: str, solution: POMDPSolution, max_iterations: int, time_limit: Any = None
+) -> None:
     """Eager calls (nothing traced): one warning line when ``converged`` is False, saying
     why and naming the fix. Under jit or vmap the flag is a tracer and nothing is said."""
     fields = (solution.converged, solution.gap, solution.rounding, solution.tol)
@@ -1594,6 +1642,12 @@ def _warn_if_uncertified(name: str, solution: POMDPSolution, max_iterations: int
             f"{name}: {dtype} rounding cannot certify tol={tol:g} here (the gap at b_0 is "
             f"{gap:.2g}, about {rounding:.2g} of it rounding's): pass "
             f"tol={solvers._round_up(gap)}{wider}"
+        )
+    elif time_limit is not None and int(solution.iterations) < max_iterations:
+        message = (
+            f"{name} reached time_limit={float(time_limit):g} s after "
+            f"{int(solution.iterations)} sweeps, before certifying tol={tol:g} (the gap at "
+            f"b_0 is {gap:.2g}): raise time_limit"
         )
     else:
         message = (
@@ -1645,6 +1699,12 @@ _ARGS_DOC = """
       progress_every: report the sweeps (a tqdm bar, :mod:`jaxmdp.progress`) every this
         many (static); None (default): no reports. The bar counts up to ``max_iterations``
         and closes at the sweep the solve stopped at.
+      time_limit: seconds of solving (SARSOP's ``--timeout``; compiling is not counted),
+        after which no sweep starts: the solver certifies what it has (one more evaluation
+        of the controller) and stops, ``converged`` False where the gap is wider than
+        ``tol``. The bounds hold as at any stop. A host clock, read by a callback before
+        each sweep, so the sweeps done (and the result) depend on the machine's speed. None
+        (default): no limit, no callbacks.
 
     Returns:
       a :class:`POMDPSolution`; ``lower <= V*(b_0) <= upper``, and ``lower`` is at most the

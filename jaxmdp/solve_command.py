@@ -185,6 +185,12 @@ def check_solve_options(args: argparse.Namespace) -> None:
             raise CommandError(f"{option} is an option of .pomdp files; {args.env} is an MDP")
         if value < least:
             raise CommandError(f"{option} is {value}, expected at least {least}")
+    timeout = getattr(args, "timeout", None)
+    if timeout is not None:
+        if not pomdp:
+            raise CommandError(f"--timeout is an option of .pomdp files; {args.env} is an MDP")
+        if not np.isfinite(timeout) or timeout <= 0:
+            raise CommandError(f"--timeout is {timeout:g}, expected a positive number of seconds")
     if args.out is not None:
         check_output_path("--out", args.out, POMDP_OUT_SUFFIXES if pomdp else OUT_SUFFIXES)
     if args.plot is not None:
@@ -355,6 +361,8 @@ def solve_pomdp(args: argparse.Namespace) -> int:
         show_progress = options["max_beliefs"] * entries >= POMDP_PROGRESS_SIZE
     if show_progress:
         options["progress_every"] = PROGRESS_EVERY[args.algorithm]
+    if args.timeout is not None:
+        options["time_limit"] = args.timeout
     try:
         solution = solver(pomdp, **options)
     except ValueError as error:  # a rule of the solvers (every action available, ...)
@@ -385,7 +393,8 @@ def solve_pomdp(args: argparse.Namespace) -> int:
     if not bool(solution.converged):
         warnings.warn(
             f"the gap {upper - lower:.3g} is wider than --tol {args.tol:g} after "
-            f"{int(solution.iterations)} sweeps (raise --max-iterations or --max-beliefs)",
+            f"{int(solution.iterations)} sweeps (raise --max-iterations, --max-beliefs or "
+            "--timeout)",
             stacklevel=2,
         )
     if args.out is not None:

@@ -521,6 +521,24 @@ def test_a_pomdp_file_s_progress_bar_follows_its_rule(
     assert "converged True" in captured.out
 
 
+def test_timeout_is_the_pomdp_solver_s_time_limit(tmp_path, capsys, monkeypatch):
+    from jaxmdp import pomdp_solvers
+
+    assert cli.main(["solve", "GridWorld-RN4x3", "--timeout", "5"]) == 2
+    assert "--timeout is an option of .pomdp files" in capsys.readouterr().err
+    given = {}
+
+    def recording(pomdp, **options):  # records what the command passes, solves nothing
+        given.update(options)
+        raise ValueError("recorded")
+
+    monkeypatch.setattr(pomdp_solvers, "pbvi", recording)
+    model = tmp_path / "two.pomdp"
+    model.write_text(TWO_STATE_POMDP)
+    assert cli.main(["solve", str(model), "--timeout", "2.5"]) == 2
+    assert given["time_limit"] == 2.5 and "recorded" in capsys.readouterr().err
+
+
 POMDP_USER_ERRORS = [
     (["--algorithm", "vi"], "--algorithm vi solves MDPs; a .pomdp file takes pbvi or perseus"),
     (["--out", "alpha.csv"], "expected a file name ending in one of .alpha, .json, .npz"),
@@ -528,6 +546,7 @@ POMDP_USER_ERRORS = [
     (["--episodes", "1"], "--episodes is 1, expected at least 2"),
     (["--param", "x=1"], "--param is not an option of .pomdp files"),
     (["--discount", "1"], "--discount 1: the POMDP solvers need a discount below 1"),
+    (["--timeout", "0"], "--timeout is 0, expected a positive number of seconds"),
 ]
 
 

@@ -445,6 +445,25 @@ def test_progress_reports_the_sweeps_and_closes_where_the_solve_stopped(monkeypa
         pbvi(tiger(), progress_every=0)
 
 
+def test_a_time_limit_stops_the_sweeps_and_the_bounds_still_hold(tiger_exact):
+    # A limit of 1 us: the sweeps stop once the host clock (milliseconds) has moved, and the
+    # solver certifies what it has; a limit never reached gives the solve without one.
+    options = dict(tol=5e-3, max_beliefs=64)
+    with pytest.warns(RuntimeWarning, match=r"pbvi reached time_limit=1e-06 s after \d+ sweeps"):
+        short = pbvi(tiger(), time_limit=1e-6, **options)
+    plain = pbvi(tiger(), **options)
+    assert int(short.iterations) < min(20, int(plain.iterations)) and not bool(short.converged)
+    assert float(short.lower) <= tiger_exact.initial + tiger_exact.error_bound
+    assert float(short.upper) >= tiger_exact.initial
+    never = pbvi(tiger(), time_limit=1e6, **options)
+    assert int(never.iterations) == int(plain.iterations) and bool(never.converged)
+    np.testing.assert_allclose(
+        [float(never.lower), float(never.upper)],
+        [float(plain.lower), float(plain.upper)],
+        rtol=1e-6,
+    )
+
+
 def test_a_controller_s_evaluation_stops_when_its_bracket_stops_narrowing():
     # A three-node controller of Tiger (listen; on each observation open a door, then
     # listen again) with rewards x 1000, evaluated towards a width no sweep reaches (-1): in
@@ -614,6 +633,9 @@ def test_bad_inputs_name_the_argument_and_the_rule(make, message):
             pbvi(tiger(), upper_every=period)
     with pytest.raises(ValueError, match=r"corner_every is -1, expected 0 \(never\) or a"):
         perseus(tiger(), corner_every=-1)
+    for limit in (0, -1.0, float("nan"), True, "5"):
+        with pytest.raises(ValueError, match="time_limit is .*, expected a positive number"):
+            pbvi(tiger(), time_limit=limit)
 
 
 def lowered_solve(solver, pomdp: POMDP, **options):

@@ -364,9 +364,13 @@ def solve_pomdp(args: argparse.Namespace) -> int:
     if args.timeout is not None:
         options["time_limit"] = args.timeout
     try:
-        solution = solver(pomdp, **options)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            solution = solver(pomdp, **options)
     except ValueError as error:  # a rule of the solvers (every action available, ...)
         raise CommandError(f"{args.env}: {error}") from error
+    for warning in caught:  # the solver's, in the command's words
+        warnings.warn(in_command_words(str(warning.message)), warning.category, stacklevel=2)
     lower, upper = float(solution.lower), float(solution.upper)
     print(
         f"{args.env}: S={pomdp.num_states}, A={pomdp.num_actions}, O={pomdp.num_observations}, "
@@ -390,7 +394,7 @@ def solve_pomdp(args: argparse.Namespace) -> int:
             f"[{float(evaluation.low):.6g}, {float(evaluation.high):.6g}], "
             f"{args.episodes} episodes"
         )
-    if not bool(solution.converged):
+    if not bool(solution.converged) and not caught:  # the solver's warning says why
         warnings.warn(
             f"the gap {upper - lower:.3g} is wider than --tol {args.tol:g} after "
             f"{int(solution.iterations)} sweeps (raise --max-iterations, --max-beliefs or "
@@ -404,6 +408,24 @@ def solve_pomdp(args: argparse.Namespace) -> int:
             raise CommandError(f"--out {args.out!r}: {error.strerror or error}") from error
         print(f"alpha vectors written to {args.out}")
     return 0
+
+
+# The point-based solvers' argument names in their warnings, and the command's options.
+COMMAND_WORDS = (
+    ("time_limit=", "--timeout "),
+    ("raise time_limit", "raise --timeout"),
+    ("max_iterations=", "--max-iterations "),
+    ("raise max_iterations or max_beliefs", "raise --max-iterations or --max-beliefs"),
+    ("tol=", "--tol "),
+    (" or jax.config.update('jax_enable_x64', True)", " or leave out --float32"),
+)
+
+
+def in_command_words(message: str) -> str:
+    """A point-based solver's warning with the command's option names for its arguments."""
+    for name, option in COMMAND_WORDS:
+        message = message.replace(name, option)
+    return message
 
 
 def certified_vectors(solution) -> tuple[np.ndarray, np.ndarray]:

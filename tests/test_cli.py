@@ -11,6 +11,7 @@ import re
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -539,17 +540,18 @@ def test_timeout_is_the_pomdp_solver_s_time_limit(tmp_path, capsys, monkeypatch)
     assert given["time_limit"] == 2.5 and "recorded" in capsys.readouterr().err
 
 
-def test_a_pomdp_solve_that_stops_short_warns_once_in_the_command_s_words(tmp_path, capsys):
-    model = tmp_path / "two.pomdp"
-    model.write_text(TWO_STATE_POMDP)
-    argv = ["solve", str(model), "--max-beliefs", "8", "--tol", "1e-12", "--timeout", "1e-6"]
+def test_a_pomdp_solve_that_stops_short_warns_once_in_the_command_s_words(capsys):
+    # Tiger's gap takes hundreds of sweeps to reach 1e-9 in float64; the sweeps stop once the
+    # clock (milliseconds) has moved.
+    tiger_file = Path(__file__).parent / "data" / "pomdp" / "Tiger.pomdp"
+    argv = ["solve", str(tiger_file), "--max-beliefs", "16", "--tol", "1e-9", "--timeout", "1e-6"]
     assert cli.main(argv) == 0
     captured = capsys.readouterr()
     assert "converged False" in captured.out
     warning_lines = [line for line in captured.err.splitlines() if "warning" in line]
     assert len(warning_lines) == 1, captured.err
     assert re.search(r"pbvi reached --timeout 1e-06 s after \d+ sweeps", warning_lines[0])
-    assert "certifying --tol 1e-12" in warning_lines[0] and "raise --timeout" in warning_lines[0]
+    assert "certifying --tol 1e-09" in warning_lines[0] and "raise --timeout" in warning_lines[0]
 
 
 POMDP_USER_ERRORS = [

@@ -371,6 +371,7 @@ def solve_pomdp(args: argparse.Namespace) -> int:
         raise CommandError(f"{args.env}: {error}") from error
     for warning in caught:  # the solver's, in the command's words
         warnings.warn(in_command_words(str(warning.message)), warning.category, stacklevel=2)
+    explained = any(issubclass(warning.category, RuntimeWarning) for warning in caught)
     lower, upper = float(solution.lower), float(solution.upper)
     print(
         f"{args.env}: S={pomdp.num_states}, A={pomdp.num_actions}, O={pomdp.num_observations}, "
@@ -394,7 +395,7 @@ def solve_pomdp(args: argparse.Namespace) -> int:
             f"[{float(evaluation.low):.6g}, {float(evaluation.high):.6g}], "
             f"{args.episodes} episodes"
         )
-    if not bool(solution.converged) and not caught:  # the solver's warning says why
+    if not bool(solution.converged) and not explained:  # the solver's warning says why
         warnings.warn(
             f"the gap {upper - lower:.3g} is wider than --tol {args.tol:g} after "
             f"{int(solution.iterations)} sweeps (raise --max-iterations, --max-beliefs or "

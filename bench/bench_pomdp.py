@@ -1,9 +1,10 @@
 """POMDP benchmark (issue 35): PBVI on the standard problems, its certified gap at b_0, the
 simulated value of its policy with a 95 % interval, compile and steady times apart, beside
 the published values (the belief set grown by the solver's default, HSVI's gap-driven
-trials; --expansion spread: PBVI's expansion); and the point-based backup's throughput
-(beliefs x alpha vectors x A x O per second) against the contraction's flop and memory
-limits measured in the same run and against a numpy implementation of the same backup.
+trials; --expansion mdp: FSVI's trials; spread: PBVI's expansion); and the point-based
+backup's throughput (beliefs x alpha vectors x A x O per second) against the contraction's
+flop and memory limits measured in the same run and against a numpy implementation of the
+same backup.
 
 Problems: Tiger, Hallway, Hallway2 and Tag (SARSOP's example files, tests/data/pomdp/;
 TagAvoid.pomdp is Tag, read in the sparse layout: at most 5 successors a pair) and
@@ -25,16 +26,16 @@ here; the roofline is min(rate / flops per unit, bandwidth / bytes per unit), wh
 bytes are the contraction's operands and result read or written once.
 
 Usage: python bench/bench_pomdp.py [--quick] [--problems Tiger Hallway ...] [--no-throughput]
-[--no-exact] [--expansion gap|spread] [--upper-every N ...] (--quick: fewer sweeps and
-episodes, without RockSample(7, 8) and the exact value, a small throughput size; --no-exact:
+[--no-exact] [--expansion gap|mdp|spread ...] [--upper-every N ...] (--quick: fewer sweeps
+and episodes, without RockSample(7, 8) and the exact value, a small throughput size; --no-exact:
 without Tiger's exact value, which numpy computes on the host CPU in about a minute;
---upper-every: a row per problem and period of pbvi's set-wide upper sweeps, default 1).
+--expansion, --upper-every: a row per problem, expansion and period of pbvi's set-wide upper
+sweeps, default gap and 1).
 On a GPU, Tag and RockSample(7, 8) run at GPU_SIZES (more beliefs and sweeps). The CPU rows in
 bench/RESULTS.md: --problems Tiger Hallway Hallway2 "RockSample(4,4)" "RockSample(5,5)" Tag;
-the GPU rows: --problems Tag "RockSample(7,8)" --no-exact --upper-every 0.
-Writes bench/results/pomdp-<device>.json (pomdp-quick-... with --quick, pomdp-spread-...
-with --expansion spread) after every row, so a run cut short keeps the rows it finished
-(``complete`` false).
+the GPU rows: --problems Tag "RockSample(7,8)" --no-exact --expansion gap mdp --upper-every 0.
+Writes bench/results/pomdp-<device>.json (pomdp-quick-... with --quick) after every row, so
+a run cut short keeps the rows it finished (``complete`` false).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import markdown_table, time_compiled, write_result  # noqa: E402
 
-from jaxmdp import MDP, pomdp_file  # noqa: E402
+from jaxmdp import MDP, pomdp_file, pomdp_solvers  # noqa: E402
 from jaxmdp.pomdp import POMDP, rock_sample  # noqa: E402
 from jaxmdp.pomdp_solvers import (  # noqa: E402
     AlphaVectorPolicy,
@@ -465,6 +466,7 @@ def problems_table(rows: list[dict]) -> str:
         "solve s",
         "sweeps",
         "beliefs",
+        "expansion",
         "upper every",
         "published",
     ]
@@ -484,6 +486,7 @@ def problems_table(rows: list[dict]) -> str:
                 f"{r['solve_s']:.2f}",
                 r["sweeps"],
                 r["beliefs"],
+                r.get("expansion", "gap"),
                 r.get("upper_every", 1),
                 r["published"],
             ]
@@ -536,11 +539,11 @@ def throughput_table(entry: dict) -> str:
 
 
 def markdown(rows: list[dict], throughput: dict | None, complete: bool) -> str:
-    expansion = rows[0]["expansion"] if rows else "gap"
-    grown = {
-        "gap": "the belief set grown by HSVI's gap-driven trials, `expansion='gap'`",
-        "spread": "the belief set grown by PBVI's expansion, `expansion='spread'`",
-    }[expansion]
+    grown = (
+        "the belief set grown as the row's `expansion` says: `gap`, HSVI's gap-driven trials; "
+        "`mdp`, FSVI's trials (a hidden state followed under the MDP's actions); `spread`, "
+        "PBVI's expansion"
+    )
     parts = [
         f"PBVI (`jaxmdp.pomdp_solvers.pbvi`, tol 1e-3 on the gap at b_0, {grown}): `lower` is "
         "the exact value of the returned finite-state controller (certified), `simulated` its "
@@ -595,9 +598,11 @@ def main() -> None:
     )
     parser.add_argument(
         "--expansion",
-        default="gap",
-        choices=["gap", "spread"],
-        help="how PBVI grows its belief set (default gap: HSVI's trials; spread: PBVI's)",
+        nargs="*",
+        default=["gap"],
+        choices=list(pomdp_solvers.EXPANSIONS),
+        help="how PBVI grows its belief set, a row each (default gap: HSVI's trials; mdp: "
+        "FSVI's; spread: PBVI's)",
     )
     parser.add_argument(
         "--upper-every",
@@ -610,18 +615,22 @@ def main() -> None:
     names = args.problems
     if args.quick:
         names = [name for name in names if PROBLEMS[name][2] is not None]
-    suite = "pomdp" + ("" if args.expansion == "gap" else f"-{args.expansion}")
-    suite += "-quick" if args.quick else ""
+    suite = "pomdp-quick" if args.quick else "pomdp"
     throughput = None
     if not args.no_throughput:
         throughput = throughput_row(args.quick)
         print(throughput, flush=True)
     rows: list[dict] = []
-    runs = [(name, every) for name in names for every in args.upper_every]
-    for index, (name, every) in enumerate(runs):
+    runs = [
+        (name, expansion, every)
+        for name in names
+        for expansion in args.expansion
+        for every in args.upper_every
+    ]
+    for index, (name, expansion, every) in enumerate(runs):
         with_exact = not (args.quick or args.no_exact)
         with jax.enable_x64(True) if name in FLOAT64 else contextlib.nullcontext():
-            rows.append(row(name, args.quick, with_exact, args.expansion, every))
+            rows.append(row(name, args.quick, with_exact, expansion, every))
         print(rows[-1], flush=True)
         complete = index == len(runs) - 1
         extra = {"throughput": throughput, "complete": complete, "searched": SEARCHED}

@@ -18,8 +18,10 @@ a numpy and scipy oracle.
   (``expansion="gap"``, the default: HSVI, Smith & Simmons 2004, "Heuristic search value
   iteration for POMDPs", UAI, and 2005, "Point-based POMDP algorithms: improved analysis
   and implementation", UAI; SARSOP, Kurniawati, Hsu & Lee 2008, "SARSOP: efficient
-  point-based POMDP planning by approximating optimally reachable belief spaces", RSS) or
-  by PBVI's expansion (``expansion="spread"``). The result's ``lower`` and ``upper``
+  point-based POMDP planning by approximating optimally reachable belief spaces", RSS), by
+  trials that follow a hidden state under the MDP's actions (``expansion="mdp"``: FSVI,
+  Shani, Brafman & Shimony 2007, "Forward search value iteration for POMDPs", IJCAI) or by
+  PBVI's expansion (``expansion="spread"``). The result's ``lower`` and ``upper``
   bracket V*(b_0), and ``lower`` is certified by the policy returned: a
   :class:`FiniteStateController` whose nodes are the vectors the last vectors' plans go
   through (each backup's successors recorded), plus a node repeating each action,
@@ -719,10 +721,10 @@ def _expand(pomdp, chains, beliefs, mask, threshold):
     return beliefs, mask
 
 
-# -- gap-driven exploration (HSVI, SARSOP) -----------------------------------------------
+# -- trials: gap-driven (HSVI, SARSOP) and along a hidden state (FSVI) ----------------
 # The point-based solvers' ways to grow the belief set, and the sweeps between two growths.
-EXPANSIONS = ("gap", "spread")
-SWEEPS_PER_EXPANSION = {"gap": 1, "spread": 5}
+EXPANSIONS = ("gap", "mdp", "spread")
+SWEEPS_PER_EXPANSION = {"gap": 1, "mdp": 1, "spread": 5}
 # Trials per exploration (the first greedy, HSVI's), their most steps, and each trial's target
 # width at b_0 as a fraction of the gap there (SARSOP's epsilon).
 DESCENTS = 1
@@ -767,16 +769,49 @@ def _descent_step(pomdp, chains, policy, upper_set, belief, width, key, greedy):
     return chosen[observed] / jnp.where(mass > 0, mass, 1.0), go
 
 
-def _descend(pomdp, chains, policy, upper_set, initial, target, key, descents, max_depth):
-    """``descents`` (D) HSVI trials from ``initial [S]`` (b_0) at once, each at most
-    ``max_depth`` steps (:func:`_descent_step`, with target width ``target`` at b_0): the
-    first greedy in the observation (HSVI's), the others drawing it.
+def _trials(step, initial, extra, key, descents, max_depth):
+    """``descents`` (D) trials from ``initial [S]`` (b_0) at once, at most ``max_depth``
+    steps each: ``step(beliefs [D, S], extra, keys [D]) -> (next beliefs, extra, go [D]
+    bool)`` while any trial goes on (``extra``: a pytree the step carries); a trial that
+    stops stays stopped.
 
     Returns:
       (path [max_depth, D, S] the belief each trial reached at depth t + 1, visited
       [max_depth, D] bool).
     """
     num_states = initial.shape[0]
+
+    def keep_going(carry):
+        depth, _, _, alive, *_ = carry
+        return (depth < max_depth) & jnp.any(alive)
+
+    def body(carry):
+        depth, current, extra, alive, path, visited = carry
+        keys = jax.random.split(jax.random.fold_in(key, depth), descents)
+        after, extra, go = step(current, extra, keys)
+        go = go & alive
+        path = path.at[depth].set(after)
+        visited = visited.at[depth].set(go)
+        current = jnp.where(go[:, None], after, current)
+        return depth + 1, current, extra, go, path, visited
+
+    start = (
+        jnp.zeros((), jnp.int32),
+        jnp.broadcast_to(initial, (descents, num_states)),
+        extra,
+        jnp.ones((descents,), bool),
+        jnp.zeros((max_depth, descents, num_states), initial.dtype),
+        jnp.zeros((max_depth, descents), bool),
+    )
+    *_, path, visited = jax.lax.while_loop(keep_going, body, start)
+    return path, visited
+
+
+def _descend(pomdp, chains, policy, upper_set, initial, target, key, descents, max_depth):
+    """``descents`` HSVI trials from ``initial [S]`` (b_0) at once (:func:`_trials`), each
+    step :func:`_descent_step` with target width ``target`` at b_0: the first greedy in the
+    observation (HSVI's), the others drawing it. Returns (path, visited) as
+    :func:`_trials`."""
     greedy = jnp.arange(descents) == 0
     step = jax.vmap(
         lambda belief, width, key, greedy: _descent_step(
@@ -785,30 +820,52 @@ def _descend(pomdp, chains, policy, upper_set, initial, target, key, descents, m
         in_axes=(0, None, 0, 0),
     )
 
-    def keep_going(carry):
-        depth, _, alive, *_ = carry
-        return (depth < max_depth) & jnp.any(alive)
-
-    def body(carry):
-        depth, current, alive, width, path, visited = carry
-        keys = jax.random.split(jax.random.fold_in(key, depth), descents)
+    def deeper(current, width, keys):
         after, go = step(current, width, keys, greedy)
-        go = go & alive
-        path = path.at[depth].set(after)
-        visited = visited.at[depth].set(go)
-        current = jnp.where(go[:, None], after, current)
-        return depth + 1, current, go, width / pomdp.mdp.discount, path, visited
+        return after, width / pomdp.mdp.discount, go
 
-    start = (
-        jnp.zeros((), jnp.int32),
-        jnp.broadcast_to(initial, (descents, num_states)),
-        jnp.ones((descents,), bool),
-        jnp.asarray(target, initial.dtype),
-        jnp.zeros((max_depth, descents, num_states), initial.dtype),
-        jnp.zeros((max_depth, descents), bool),
+    target = jnp.asarray(target, initial.dtype)
+    return _trials(deeper, initial, target, key, descents, max_depth)
+
+
+def _simulated_step(pomdp, chains, q_values, belief, state, key, threshold):
+    """One step of an FSVI trial (Shani, Brafman & Shimony 2007) at ``belief [S]`` with the
+    hidden state ``state``: the action best for that state under the MDP's ``q_values
+    [A, S]``, the state's successor and its observation drawn from the model, the belief
+    updated by the two.
+
+    Returns:
+      (next belief [S], next state [] int32, go on [] bool): False where the state was
+      terminal or the belief stays within ``threshold`` (L1) of where it was.
+    """
+    terminal = pomdp.mdp.terminal
+    action = jnp.argmax(q_values[:, state])
+    chain = jax.tree.map(lambda leaf: leaf[action], chains)
+    state_key, observation_key = jax.random.split(key)
+    moved = _predict(chain, jax.nn.one_hot(state, belief.shape[0], dtype=belief.dtype))
+    next_state = jax.random.categorical(state_key, jnp.log(moved)).astype(jnp.int32)
+    sensed = pomdp.observation[action, next_state]  # [O]
+    observation = jax.random.categorical(observation_key, jnp.log(sensed))
+    joint = _predict(chain, jnp.where(terminal, 0.0, belief))
+    joint = joint * pomdp.observation[action, :, observation]
+    mass = joint.sum()
+    after = joint / jnp.where(mass > 0, mass, 1.0)
+    go = ~terminal[state] & (mass > 0) & (jnp.abs(after - belief).sum() > threshold)
+    return after, next_state, go
+
+
+def _simulate(pomdp, chains, q_values, initial, key, descents, max_depth, threshold):
+    """``descents`` FSVI trials from ``initial [S]`` (b_0) at once (:func:`_trials`), each
+    from its own hidden state drawn from b_0, each step :func:`_simulated_step`. Returns
+    (path, visited) as :func:`_trials`."""
+    start_key, key = jax.random.split(key)
+    states = jax.random.categorical(start_key, jnp.log(initial), shape=(descents,))
+    step = jax.vmap(
+        lambda belief, state, key: _simulated_step(
+            pomdp, chains, q_values, belief, state, key, threshold
+        )
     )
-    *_, path, visited = jax.lax.while_loop(keep_going, body, start)
-    return path, visited
+    return _trials(step, initial, states.astype(jnp.int32), key, descents, max_depth)
 
 
 def _back_up_along(pomdp, chains, beliefs, values, mask, corners, rows):
@@ -1327,6 +1384,8 @@ def _point_based(
     blind = _blind_policy_bound(pomdp, tol, bound_iterations)
     informed = _fast_informed_bound(pomdp, tol, bound_iterations)
     corners = jnp.max(informed.alpha, axis=0)  # [S]
+    if expansion == "mdp":  # the underlying MDP's q-values, whose actions FSVI's trials take
+        q_mdp = _qmdp(pomdp, tol, bound_iterations).alpha  # [A, S]
     initial = pomdp.initial_belief
     beliefs = jnp.zeros((max_beliefs, num_states), initial.dtype).at[0].set(initial)
     belief_mask = jnp.zeros((max_beliefs,), bool).at[0].set(True)
@@ -1356,25 +1415,33 @@ def _point_based(
 
     def descend(beliefs, belief_mask, upper_values, seen, corners, policy, key, now):
         upper_set = (beliefs, upper_values, belief_mask, corners)
-        gap = sawtooth(initial, *upper_set) - policy.values(initial)
-        target = jnp.maximum(tol, target_fraction * gap)
-        path, visited = _descend(
-            pomdp, chains, policy, upper_set, initial, target, key, descents, max_depth
-        )
+        if expansion == "mdp":
+            path, visited = _simulate(pomdp, chains, q_mdp, initial, key, descents, max_depth, 1e-6)
+        else:
+            gap = sawtooth(initial, *upper_set) - policy.values(initial)
+            target = jnp.maximum(tol, target_fraction * gap)
+            path, visited = _descend(
+                pomdp, chains, policy, upper_set, initial, target, key, descents, max_depth
+            )
         candidates, valid = path.reshape(-1, num_states), visited.reshape(-1)
         grown, grown_mask, rows, seen = _insert(
             beliefs, belief_mask, candidates, valid, 1e-6, seen, now
         )
         written = jnp.any(grown != beliefs, axis=-1)  # new rows and replaced ones
-        # A written row starts at the sawtooth of the set before: an upper bound on V* there.
-        start = jax.lax.map(lambda b: sawtooth(b, *upper_set), grown, batch_size=sawtooth_chunk)
-        upper_values = jnp.where(written, start, upper_values)
+        # A written row starts at the sawtooth of the set before, at the candidate it now
+        # holds: an upper bound on V* there. Only the candidates' values are computed.
+        held = jnp.minimum(rows, max_beliefs - 1)
+        wrote = written[held] & jnp.all(grown[held] == candidates, axis=-1) & (rows < max_beliefs)
+        start = jax.lax.map(
+            lambda b: sawtooth(b, *upper_set), candidates, batch_size=sawtooth_chunk
+        )
+        upper_values = upper_values.at[jnp.where(wrote, rows, max_beliefs)].set(start, mode="drop")
         upper_values = _back_up_along(
             pomdp, chains, grown, upper_values, grown_mask, corners, rows.reshape(visited.shape)
         )
         return grown, grown_mask, upper_values, seen, jnp.any(written)
 
-    grow = descend if expansion == "gap" else spread
+    grow = spread if expansion == "spread" else descend
     # The sawtooth's intermediates are K times larger than a lower backup's: [A O, K, S] per
     # upper backup, [K, S] per sawtooth value. Batches of them stay near BATCH_ENTRIES.
     successors = pomdp.num_actions * pomdp.num_observations
@@ -1669,12 +1736,21 @@ _ARGS_DOC = """
         the successor is largest (width: the trial's target at b_0); the visited beliefs
         join the set, the upper bound is backed up at them deepest first (each backup kept
         where it lowers the bound), and the next sweep backs up the vectors there. A full
-        set replaces the row longest off every trial's path (never b_0's). ``"spread"``:
-        PBVI's expansion, each belief's successor farthest (L1) from the set, until full.
+        set replaces the row longest off every trial's path (never b_0's). ``"mdp"``
+        (FSVI's, Shani, Brafman & Shimony 2007): trials that draw a hidden state from b_0
+        and follow it, each step taking the action the MDP's q-values (:func:`qmdp`) give
+        that state, drawing its successor and observation and updating the belief; a trial
+        ends at a terminal state, or where the belief stops moving. Its beliefs join the set
+        as ``"gap"``'s do. The MDP's actions never act to learn, so beliefs that only an
+        information-gathering action reaches stay out of the set (the lower bound can stall
+        where those matter, as in Tiger); where the MDP's actions are the right ones to
+        visit (Tag), its trials reach the beliefs a good policy meets. ``"spread"``: PBVI's
+        expansion, each belief's successor farthest (L1) from the set, until full.
       sweeps_per_expansion: the set grows after every this many sweeps (default: 1 for
         ``"gap"``, 5 for ``"spread"``).
-      descents: ``"gap"``'s trials per expansion, run at once (vmapped): the first greedy in
-        the observation (HSVI's), the others drawing it in proportion to its weighted excess.
+      descents: the trials per expansion, run at once (vmapped): ``"gap"``'s first greedy
+        in the observation (HSVI's), the others drawing it in proportion to its weighted
+        excess; ``"mdp"``'s each from its own hidden state.
       max_depth: the most steps of a trial (a static size: the path is a ``[max_depth,
         descents, S]`` array).
       target_fraction: a trial's target width at b_0 is this fraction of the current gap
@@ -1718,7 +1794,8 @@ pbvi.__doc__ = (
     belief of the set (:func:`point_backup`) and keeps one vector per belief, and backs up
     a sawtooth upper bound at the same beliefs; the set grows by HSVI's gap-driven trials
     (``expansion="gap"``, the default; Smith & Simmons 2004, 2005; SARSOP, Kurniawati, Hsu &
-    Lee 2008) or by PBVI's expansion (``expansion="spread"``).
+    Lee 2008), by FSVI's trials (``expansion="mdp"``; Shani, Brafman & Shimony 2007) or by
+    PBVI's expansion (``expansion="spread"``).
 
     A trial descends from b_0 where the bounds are furthest apart: at belief b, depth t, it
     takes a* = argmax_a R(b, a) + gamma sum_o U(P(., o | b, a)) and o* = argmax_o

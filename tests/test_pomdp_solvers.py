@@ -3,6 +3,7 @@ simulation, and the exact pruning oracle."""
 
 import dataclasses
 import functools
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -157,10 +158,49 @@ def test_point_based_bounds_bracket_the_exact_value_of_random_pomdps(seed):
         solution = solver(pomdp, tol=1e-3, max_beliefs=capacity, expansion=expansion)
         assert float(solution.lower) <= exact.initial + exact.error_bound
         assert float(solution.upper) >= exact.initial
+    # FSVI's trials take the MDP's actions, so the beliefs only other actions reach stay out
+    # of the set and the gap can stay open (a warning): still two bounds.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        solution = pbvi(pomdp, tol=1e-3, max_beliefs=64, max_iterations=60, expansion="mdp")
+    assert float(solution.lower) <= exact.initial + exact.error_bound
+    assert float(solution.upper) >= exact.initial
     assert float(qmdp(pomdp).initial) >= exact.initial
     assert float(fast_informed_bound(pomdp).initial) >= exact.initial
     assert float(fast_informed_bound(pomdp).initial) <= float(qmdp(pomdp).initial) + 1e-4
     assert float(blind_policy_bound(pomdp).initial) <= exact.initial + exact.error_bound
+
+
+def test_fsvi_trials_follow_the_mdp_s_best_action_from_a_hidden_state_to_the_terminal():
+    # A chain 0 -> 1 -> 2 -> 3 (terminal) under action 0, staying put under action 1, the
+    # reward on reaching 3; the observation is the state, so each belief is the hidden
+    # state's corner. From b_0 uniform on {0, 1, 2}, a trial steps right to 3 and stops.
+    num_states = 4
+    transition = np.zeros((num_states, 2, num_states))
+    for state in range(num_states):
+        transition[state, 0, min(state + 1, 3)] = 1.0
+        transition[state, 1, state] = 1.0
+    reward = np.zeros((num_states, 2))
+    reward[2, 0] = 1.0
+    terminal = np.arange(num_states) == 3
+    mdp = MDP.from_dense(transition, reward, 0.9, terminal=terminal)
+    observation = np.broadcast_to(np.eye(num_states), (2, num_states, num_states))
+    pomdp = POMDP.create(mdp, observation, initial_belief=[1 / 3, 1 / 3, 1 / 3, 0.0])
+    chains = pomdp_solvers._chains(pomdp)
+    q_values = qmdp(pomdp).alpha
+    path, visited = pomdp_solvers._simulate(
+        pomdp, chains, q_values, pomdp.initial_belief, jax.random.PRNGKey(3), 8, 6, 1e-6
+    )
+    path, visited = np.asarray(path), np.asarray(visited)
+    starts = set()
+    for trial in range(8):
+        steps = int(visited[:, trial].sum())
+        assert visited[:steps, trial].all()  # a trial stops once, for good
+        reached = np.argmax(path[:steps, trial], axis=1)
+        np.testing.assert_allclose(path[:steps, trial], np.eye(num_states)[reached])
+        assert reached[-1] == 3 and np.all(np.diff(reached) == 1)
+        starts.add(int(reached[0]) - 1)
+    assert starts == {0, 1, 2}  # each trial's hidden state drawn from b_0
 
 
 @jax.jit
@@ -621,7 +661,7 @@ def test_bad_inputs_name_the_argument_and_the_rule(make, message):
     with pytest.raises(ValueError, match="plan_memory is 1, expected an integer >= 2"):
         perseus(tiger(), plan_memory=1)
     with pytest.raises(
-        ValueError, match=r"expansion is 'hsvi', expected one of \('gap', 'spread'\)"
+        ValueError, match=r"expansion is 'hsvi', expected one of \('gap', 'mdp', 'spread'\)"
     ):
         pbvi(tiger(), expansion="hsvi")
     with pytest.raises(ValueError, match="target_fraction is 1, expected 0 < it < 1"):

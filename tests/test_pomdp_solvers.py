@@ -163,6 +163,7 @@ def test_point_based_bounds_bracket_the_exact_value_of_random_pomdps(seed):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         solution = pbvi(pomdp, tol=1e-3, max_beliefs=64, max_iterations=60, expansion="mdp")
+    assert int(solution.expansions) > 0  # the trials' beliefs joined the set
     assert float(solution.lower) <= exact.initial + exact.error_bound
     assert float(solution.upper) >= exact.initial
     assert float(qmdp(pomdp).initial) >= exact.initial
@@ -195,7 +196,7 @@ def test_fsvi_trials_follow_the_mdp_s_best_action_from_a_hidden_state_to_the_ter
     starts = set()
     for trial in range(8):
         steps = int(visited[:, trial].sum())
-        assert visited[:steps, trial].all()  # a trial stops once, for good
+        assert not visited[steps:, trial].any()  # a trial stops once, for good
         reached = np.argmax(path[:steps, trial], axis=1)
         np.testing.assert_allclose(path[:steps, trial], np.eye(num_states)[reached])
         assert reached[-1] == 3 and np.all(np.diff(reached) == 1)

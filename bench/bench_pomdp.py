@@ -26,14 +26,16 @@ here; the roofline is min(rate / flops per unit, bandwidth / bytes per unit), wh
 bytes are the contraction's operands and result read or written once.
 
 Usage: python bench/bench_pomdp.py [--quick] [--problems Tiger Hallway ...] [--no-throughput]
-[--no-exact] [--expansion gap|mdp|spread ...] [--upper-every N ...] (--quick: fewer sweeps
-and episodes, without RockSample(7, 8) and the exact value, a small throughput size; --no-exact:
-without Tiger's exact value, which numpy computes on the host CPU in about a minute;
---expansion, --upper-every: a row per problem, expansion and period of pbvi's set-wide upper
-sweeps, default gap and 1).
+[--no-exact] [--expansion gap|mdp|spread ...] [--upper-every N ...] [--descents N ...]
+(--quick: fewer sweeps and episodes, without RockSample(7, 8) and the exact value, a small
+throughput size; --no-exact: without Tiger's exact value, which numpy computes on the host
+CPU in about a minute;
+--expansion, --upper-every, --descents: a row per problem, expansion, period of pbvi's
+set-wide upper sweeps and number of trials per expansion, default gap, 1 and 1).
 On a GPU, Tag and RockSample(7, 8) run at GPU_SIZES (more beliefs and sweeps). The CPU rows in
 bench/RESULTS.md: --problems Tiger Hallway Hallway2 "RockSample(4,4)" "RockSample(5,5)" Tag;
-the GPU rows: --problems Tag "RockSample(7,8)" --no-exact --expansion gap mdp --upper-every 0.
+the GPU rows: --problems Tag "RockSample(7,8)" --no-exact --expansion gap mdp --upper-every 0
+(the next GPU run: --descents 1 4 too, see RESULTS.md).
 Writes bench/results/pomdp-<device>.json (pomdp-quick-... with --quick) after every row, so
 a run cut short keeps the rows it finished (``complete`` false).
 """
@@ -263,7 +265,12 @@ def solve_and_time(fn, *args, repeats: int, warmup: int):
 
 
 def row(
-    name: str, quick: bool, with_exact: bool, expansion: str = "gap", upper_every: int = 1
+    name: str,
+    quick: bool,
+    with_exact: bool,
+    expansion: str = "gap",
+    upper_every: int = 1,
+    descents: int = pomdp_solvers.DESCENTS,
 ) -> dict:
     build, full, quick_sizes = PROBLEMS[name]
     pomdp = build()
@@ -283,6 +290,7 @@ def row(
             expansion=expansion,
             corner_every=corner_every,
             upper_every=upper_every,
+            descents=descents,
         )
 
     solution, timing = solve_and_time(solve, pomdp, repeats=repeats, warmup=warmup)
@@ -327,6 +335,7 @@ def row(
         "max_beliefs": max_beliefs,
         "expansion": expansion,
         "upper_every": upper_every,
+        "descents": descents,
         "beliefs": count,
         "vectors": int(jnp.sum(solution.mask)),
         "controller_nodes": int(jnp.sum(solution.policy.mask)),
@@ -467,6 +476,7 @@ def problems_table(rows: list[dict]) -> str:
         "sweeps",
         "beliefs",
         "expansion",
+        "trials",
         "upper every",
         "published",
     ]
@@ -487,6 +497,7 @@ def problems_table(rows: list[dict]) -> str:
                 r["sweeps"],
                 r["beliefs"],
                 r.get("expansion", "gap"),
+                r.get("descents", 1),
                 r.get("upper_every", 1),
                 r["published"],
             ]
@@ -554,7 +565,7 @@ def markdown(rows: list[dict], throughput: dict | None, complete: bool) -> str:
         "(incremental pruning). `vectors at b_0`: max_k b_0 . alpha_k of the last sweep's "
         "vectors, which certify no policy (each values a plan that continues with vectors a "
         "later sweep replaced); where it is far above `lower`, the controller built from them "
-        "did not realise their plans.",
+        "did not realise their plans. `trials`: the trials per expansion (`descents`).",
         "",
         problems_table(rows),
         "",
@@ -611,6 +622,13 @@ def main() -> None:
         default=[1],
         help="the set-wide upper sweeps' periods, a row each (pbvi's upper_every; 0: never)",
     )
+    parser.add_argument(
+        "--descents",
+        type=int,
+        nargs="*",
+        default=[pomdp_solvers.DESCENTS],
+        help="the trials per expansion, a row each (pbvi's descents)",
+    )
     args = parser.parse_args()
     names = args.problems
     if args.quick:
@@ -622,15 +640,16 @@ def main() -> None:
         print(throughput, flush=True)
     rows: list[dict] = []
     runs = [
-        (name, expansion, every)
+        (name, expansion, every, descents)
         for name in names
         for expansion in args.expansion
         for every in args.upper_every
+        for descents in args.descents
     ]
-    for index, (name, expansion, every) in enumerate(runs):
+    for index, (name, expansion, every, descents) in enumerate(runs):
         with_exact = not (args.quick or args.no_exact)
         with jax.enable_x64(True) if name in FLOAT64 else contextlib.nullcontext():
-            rows.append(row(name, args.quick, with_exact, expansion, every))
+            rows.append(row(name, args.quick, with_exact, expansion, every, descents))
         print(rows[-1], flush=True)
         complete = index == len(runs) - 1
         extra = {"throughput": throughput, "complete": complete, "searched": SEARCHED}

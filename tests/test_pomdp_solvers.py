@@ -143,6 +143,11 @@ def test_gap_driven_trials_close_tiger_s_gap_with_room_for_four_beliefs(tiger64_
     # A replaced row holds a belief, as a new one does.
     assert np.all(np.asarray(solution.belief_mask))
     np.testing.assert_allclose(np.asarray(solution.beliefs).sum(1), 1.0, atol=1e-5)
+    # Every row's upper value bounds V* at the belief the row holds now (a replaced row's
+    # value starts at its new belief, not the old one's); V* is at least the oracle's plans.
+    beliefs = np.asarray(solution.beliefs)
+    exact = np.max(beliefs @ np.asarray(tiger64_exact.alpha).T, axis=1)
+    assert np.all(np.asarray(solution.upper_values) >= exact)
 
 
 @settings(max_examples=3, deadline=None)
